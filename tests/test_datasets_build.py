@@ -17,6 +17,7 @@ from sb3_dasp.datasets.build import (
     D4RL_REF_SCORES,
     collect,
     combine,
+    env_reference_scores,
     export_policy,
     load_policy,
     mix,
@@ -89,6 +90,14 @@ def test_collect_d4rl_refs_and_shipped_policy() -> None:
     assert "D4RL Hopper" in metadata["description"]
     if shipped_policy_path("Hopper-v5", "medium").exists():
         assert collect("Hopper-v5", "local/hopper/medium-v0", "medium", size=100, n_envs=2).total_steps == 100
+
+
+def test_env_reference_scores() -> None:
+    assert env_reference_scores("Hopper-v5") == (*D4RL_REF_SCORES["Hopper"], "D4RL Hopper")
+    assert env_reference_scores("Pendulum-v1") == (None, None, "none")
+    assert env_reference_scores("Pendulum-v1", -1600.0, 0.0) == (-1600.0, 0.0, "given")
+    with pytest.raises(ValueError, match="give both or neither"):
+        env_reference_scores("Hopper-v5", ref_min_score=0.0)
 
 
 def test_collect_checkpoint_seeded(behavior: Path) -> None:

@@ -239,11 +239,11 @@ def load_policy(policy: PolicyLike, env_id: str = "Hopper-v5") -> SAC | Actor | 
     return model
 
 
-def reference_scores(
+def env_reference_scores(
     env_id: str = "Hopper-v5", ref_min_score: float | None = None, ref_max_score: float | None = None
 ) -> tuple[float | None, float | None, str]:
     """
-    Reference returns for :func:`minari.get_normalized_score`.
+    Reference returns of an environment id for :func:`minari.get_normalized_score` (for a dataset's metadata).
 
     :param env_id: Gymnasium environment id.
     :param ref_min_score: Return of a random policy; give it with ``ref_max_score`` or not at all.
@@ -489,7 +489,7 @@ def collect(
             f"({len(policies)}) and one environment."
         )
     models = [load_policy(p, env_id) for p in policies]
-    ref_min, ref_max, ref_source = reference_scores(env_id, ref_min_score, ref_max_score)
+    ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
     names = [str(p) for p in policies]
     writer = DatasetWriter(
         dataset_id,
@@ -735,7 +735,7 @@ def replay(
     """
     check_env_id(env_id)
     check_new_dataset_id(dataset_id, force)
-    ref_min, ref_max, ref_source = reference_scores(env_id, ref_min_score, ref_max_score)
+    ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
     buffer = load_from_pkl(buffer_path)
     env = gym.make(env_id)
     if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
