@@ -4,8 +4,9 @@
     python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp sac-n td3bc --oos --ray auto
 
 Configurations: ``dasp`` (the paper's alpha and sigma of the environment), ``dasp-oos`` (the paper's OOS-MuJoCo
-alpha and sigma), ``dasp-a<alpha>`` (DASP with that weight, the paper's sigma), ``sac-n`` (the same code with
-``dasp_alpha=0``) and ``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). Every model is scored the same way: SB3's
+alpha and sigma), ``dasp-a<alpha>`` (DASP with that weight, the paper's sigma), each with a ``-res`` suffix for the
+DASP model's residual forward model (``dasp-a10-res``), ``sac-n`` (the same code with ``dasp_alpha=0``) and
+``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). Every model is scored the same way: SB3's
 ``evaluate_policy`` on the dataset's environment, normalised with the dataset's reference scores, every
 ``--eval-freq`` gradient steps; the table reports the last evaluation, the best one (picked online, which an offline
 method may not do) only in its own column. ``--oos`` also evaluates the final model on OOS-MuJoCo, both modes.
@@ -93,18 +94,21 @@ class Settings:
     datasets_path: str = ""
 
 
-def config_kwargs(config: str, env_name: str) -> dict[str, float] | None:
+def config_kwargs(config: str, env_name: str) -> dict[str, Any] | None:
     """
     The DASP arguments of an SB3 configuration, or None for the ``td3bc`` anchor.
 
     :param config: Configuration name (see the module docstring).
     :param env_name: Environment name without version (``"Hopper"``), for the paper's per-environment settings.
-    :return: ``dasp_alpha`` and ``state_noise``, or None.
+    :return: ``dasp_alpha``, ``state_noise`` and for ``-res`` the ``policy_kwargs``, or None.
     """
     if config == "td3bc":
         return None
     if config == "sac-n":
         return {"dasp_alpha": 0.0}
+    if config.startswith("dasp") and config.endswith("-res"):
+        kwargs = config_kwargs(config.removesuffix("-res"), env_name)
+        return {**kwargs, "policy_kwargs": {"dasp_forward_model": "residual"}} if kwargs else kwargs
     table = PAPER_OOS_HYPERPARAMS if config == "dasp-oos" else PAPER_HYPERPARAMS
     if env_name not in table:
         raise ValueError(f"No paper DASP settings for {env_name!r} (known: {sorted(table)})")
@@ -113,7 +117,10 @@ def config_kwargs(config: str, env_name: str) -> dict[str, float] | None:
         return {"dasp_alpha": alpha, "state_noise": sigma}
     match = re.fullmatch(r"dasp-a(\d+(?:\.\d*)?(?:e-?\d+)?)", config)
     if match is None:
-        raise ValueError(f"Unknown configuration {config!r}: dasp, dasp-oos, dasp-a<alpha>, sac-n or td3bc")
+        raise ValueError(
+            f"Unknown configuration {config!r}: dasp, dasp-oos, dasp-a<alpha> (each with an optional -res), sac-n "
+            "or td3bc"
+        )
     return {"dasp_alpha": float(match.group(1)), "state_noise": sigma}
 
 

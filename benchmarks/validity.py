@@ -2,7 +2,8 @@
 
 For dataset states s, the safety score mean exp(R(s, a)) of "safe" actions (a well-trained behaviour policy,
 the expert checkpoint) against "unsafe" ones (uniform random), with the next state once from the true simulator
-(the MuJoCo state is set from the observation, then stepped) and once predicted by the DASP model.
+(the MuJoCo state is set from the observation, then stepped) and once predicted by the DASP model (its latent
+forward model, the paper's, or with `--forward-model residual` the residual one).
 
     python benchmarks/validity.py --behavior-dir ../shared/behavior --size 200000 --pretrain-steps 30000
 
@@ -25,6 +26,7 @@ import torch as th
 from stable_baselines3 import SAC
 
 from sb3_dasp import DASP
+from sb3_dasp.dasp.density import FORWARD_MODELS
 from sb3_dasp.datasets.build import collect
 
 
@@ -54,6 +56,9 @@ def main() -> None:
     parser.add_argument("--pretrain-steps", type=int, default=30_000)
     parser.add_argument("--n-states", type=int, default=2_000)
     parser.add_argument("--z-dim", type=int, default=None, help="latent size of the DASP model (None: its default)")
+    parser.add_argument(
+        "--forward-model", choices=FORWARD_MODELS, default="latent", help="the DASP model's forward model"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(Path(__file__).with_name("validity.json")))
     args = parser.parse_args()
@@ -70,7 +75,7 @@ def main() -> None:
         "MlpPolicy",
         dataset=dataset,
         dasp_pretrain_steps=args.pretrain_steps,
-        policy_kwargs=dict(dasp_z_dim=args.z_dim),
+        policy_kwargs=dict(dasp_z_dim=args.z_dim, dasp_forward_model=args.forward_model),
         seed=args.seed,
     )
     model.pretrain_dasp(progress_bar=True)

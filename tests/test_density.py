@@ -24,13 +24,18 @@ def dasp_params(model: DASP) -> th.Tensor:
     return th.cat([p.detach().flatten() for p in model.policy.dasp_model.parameters()])
 
 
-@pytest.fixture(scope="module")
-def pretrained(tmp_path_factory) -> DASP:
-    """One DASP model pretrained on the point-mass data, shared by the tests that only read it."""
+def tiny(**policy_kwargs) -> dict:
+    """TINY with more policy keyword arguments."""
+    return {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], **policy_kwargs}}
+
+
+@pytest.fixture(scope="module", params=["latent", "residual"])
+def pretrained(request, tmp_path_factory) -> DASP:
+    """A DASP model pretrained on the point-mass data, one per forward model, shared by the tests that read it."""
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("MINARI_DATASETS_PATH", str(tmp_path_factory.mktemp("minari")))
         dataset = collect("ToyPointMass-v0", "test/point/medium-v0", point_mass_policy, n_steps=2000)
-        model = DASP("MlpPolicy", dataset=dataset, dasp_pretrain_steps=4000, **TINY)
+        model = DASP("MlpPolicy", dataset=dataset, dasp_pretrain_steps=4000, **tiny(dasp_forward_model=request.param))
         model.pretrain_dasp()
     return model
 
@@ -43,6 +48,28 @@ def test_model_sizes():
     assert DASPModel(11, 3, z_dim=4).z_dim == 4
     with pytest.raises(ValueError, match="z_dim=0"):
         DASPModel(11, 3, z_dim=0)
+    assert not hasattr(DASPModel(11, 3), "dynamics_out")
+    assert DASPModel(11, 3, hidden_dim=64, forward_model="residual").dynamics_out.out_features == 11
+    with pytest.raises(ValueError, match="forward_model='physics' is not one of"):
+        DASPModel(11, 3, forward_model="physics")
+
+
+def test_residual_forward_model_loss():
+    th.manual_seed(0)
+    obs, actions, next_obs = th.randn(8, 4), th.rand(8, 2) * 2 - 1, th.randn(8, 4)
+    latent, residual = DASPModel(4, 2, hidden_dim=16), DASPModel(4, 2, hidden_dim=16, forward_model="residual")
+    assert th.equal(latent.loss_terms(obs, actions, next_obs).dynamics, th.zeros(8))
+    terms = residual.loss_terms(obs, actions, next_obs)
+    assert (terms.dynamics > 0).all()
+    th.testing.assert_close(terms.objective, terms.total + terms.dynamics)
+    # the training loss trains g, the score's L_dasp does not contain its loss
+    residual.loss(obs, actions, next_obs).backward()
+    assert residual.dynamics_out.weight.grad.abs().sum() > 0
+    predicted = residual.predict_next(obs, actions)  # deterministic
+    th.manual_seed(1)
+    own = residual.density_loss(obs, actions)
+    th.manual_seed(1)
+    th.testing.assert_close(own, residual.density_loss(obs, actions, predicted))
 
 
 def test_loss_terms_are_finite_and_kls_nonnegative():
@@ -145,11 +172,13 @@ def test_learn_pretrains_once_and_logs(point_dataset, tmp_path):
     assert expected | {"train/dasp_score", "train/safety_score", "train/clipped_fraction"} <= columns
 
 
-def test_loaded_model_keeps_dasp_model_and_does_not_pretrain(point_dataset, tmp_path):
-    model = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=200, **TINY)
+@pytest.mark.parametrize("forward_model", ["latent", "residual"])
+def test_loaded_model_keeps_dasp_model_and_does_not_pretrain(point_dataset, tmp_path, forward_model):
+    model = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=200, **tiny(dasp_forward_model=forward_model))
     model.learn(10)
     model.save(tmp_path / "model")
     loaded = DASP.load(tmp_path / "model", dataset=point_dataset)
+    assert loaded.policy.dasp_model.forward_model == forward_model
     for name, tensor in model.policy.dasp_model.state_dict().items():
         assert th.equal(tensor, loaded.policy.dasp_model.state_dict()[name]), name
     assert loaded.policy.dasp_model.tau.item() == model.policy.dasp_model.tau.item()

@@ -76,10 +76,16 @@ def test_config_kwargs():
     assert run.config_kwargs("dasp", "Walker2d") == {"dasp_alpha": 0.05, "state_noise": 0.01}
     assert run.config_kwargs("dasp-oos", "Walker2d") == {"dasp_alpha": 0.1, "state_noise": 0.07}
     assert run.config_kwargs("dasp-a100", "Hopper") == {"dasp_alpha": 100.0, "state_noise": 0.005}
+    assert run.config_kwargs("dasp-a10-res", "Hopper") == {
+        "dasp_alpha": 10.0,
+        "state_noise": 0.005,
+        "policy_kwargs": {"dasp_forward_model": "residual"},
+    }
     assert run.config_kwargs("sac-n", "Hopper") == {"dasp_alpha": 0.0}
     assert run.config_kwargs("td3bc", "Hopper") is None
-    with pytest.raises(ValueError, match="Unknown configuration"):
-        run.config_kwargs("cql", "Hopper")
+    for config in ("cql", "sac-n-res", "dasp-res-a10"):
+        with pytest.raises(ValueError, match="Unknown configuration"):
+            run.config_kwargs(config, "Hopper")
 
 
 def test_presets():

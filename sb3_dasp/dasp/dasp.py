@@ -311,7 +311,8 @@ class DASP(SAC):
             terms = self._dasp_update()
             if (step + 1) % log_interval == 0 or step + 1 == n_steps:
                 for name, value in terms._asdict().items():
-                    self.logger.record(f"dasp/{name}", value.mean().item())
+                    if name != "dynamics" or model.forward_model == "residual":
+                        self.logger.record(f"dasp/{name}", value.mean().item())
                 self.logger.record("dasp/loss", terms.total.mean().item())
                 self.logger.record("dasp/pretrain_steps", int(model.n_updates.item()))
                 self.logger.dump(step=step + 1)
@@ -325,7 +326,7 @@ class DASP(SAC):
         with autocast(self._precision, self.device):
             terms = model.loss_terms(data.observations, data.actions, data.next_observations)
         model.optimizer.zero_grad()
-        terms.total.mean().backward()
+        terms.objective.mean().backward()
         model.optimizer.step()
         model.n_updates += 1
         return DASPLossTerms(*(term.detach() for term in terms))

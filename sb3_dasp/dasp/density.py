@@ -12,6 +12,8 @@ from sb3_dasp.common import fp32_output
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+#: The forward models of :class:`DASPModel`.
+FORWARD_MODELS = ("latent", "residual")
 
 
 class DASPLossTerms(NamedTuple):
@@ -22,17 +24,25 @@ class DASPLossTerms(NamedTuple):
         ``eq:loss_dasp`` uses; this path is the forward model
     :param kl_prior: ``KL(q_theta(z|s,a) || N(0, I))``
     :param kl_match: ``KL(q_psi(z|s') || q_theta(z|s,a))``: pulls the (s, a) code onto the code of its consequence
+    :param dynamics: ``0.5 ||s' - s - g(s, a)||^2``, the loss of the residual forward model
+        (``forward_model="residual"``; zero for the paper's latent forward model). Not part of L_dasp.
     """
 
     reconstruction: th.Tensor
     forward: th.Tensor
     kl_prior: th.Tensor
     kl_match: th.Tensor
+    dynamics: th.Tensor
 
     @property
     def total(self) -> th.Tensor:
-        """The per-sample loss L_dasp, the sum of the four terms."""
+        """The per-sample loss L_dasp, the sum of the paper's four terms (what the score clips)."""
         return self.reconstruction + self.forward + self.kl_prior + self.kl_match
+
+    @property
+    def objective(self) -> th.Tensor:
+        """The per-sample training loss: L_dasp plus the residual forward model's loss."""
+        return self.total + self.dynamics
 
 
 def _mlp(in_dim: int, hidden_dim: int, out_dim: int) -> tuple[nn.Sequential, nn.Linear]:
@@ -77,13 +87,28 @@ class DASPModel(nn.Module):
     ``eq:loss_dasp``) the code is not worth its KL cost on normalised states and the posterior collapses onto the
     prior, which leaves the score blind to actions.
 
+    The forward model that predicts the scored s' is the paper's latent one by default. Its predictions are
+    decoded from a code, so they lie on the data manifold even for actions far from the data, and the density of
+    their consequences is overrated (``benchmarks/validity.py``). ``forward_model="residual"`` predicts
+    s' = s + g(s, a) with a separate MLP g, trained alongside on the squared error, and scores that prediction
+    with the same L_dasp.
+
     :param obs_dim: state size
     :param action_dim: action size
     :param hidden_dim: width of the two hidden layers of each network (the appendix's h_dim)
     :param z_dim: size of the latent code; None picks ``2 * action_dim``, as in the authors' code
+    :param forward_model: ``"latent"`` (the paper: s' = mean of P_phi(s'|z), z ~ q_theta(z|s,a)) or
+        ``"residual"`` (s' = s + g(s, a))
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_dim: int = 256, z_dim: int | None = None):
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden_dim: int = 256,
+        z_dim: int | None = None,
+        forward_model: str = "latent",
+    ):
         super().__init__()
         self.obs_dim, self.action_dim, self.hidden_dim = obs_dim, action_dim, hidden_dim
         self.z_dim = 2 * action_dim if z_dim is None else z_dim
@@ -92,10 +117,15 @@ class DASPModel(nn.Module):
                 f"DASPModel sizes must be positive: obs_dim={obs_dim}, action_dim={action_dim}, "
                 f"hidden_dim={hidden_dim}, z_dim={self.z_dim}"
             )
+        if forward_model not in FORWARD_MODELS:
+            raise ValueError(f"forward_model={forward_model!r} is not one of {FORWARD_MODELS}")
+        self.forward_model = forward_model
         self.q_psi = GaussianHead(obs_dim, hidden_dim, self.z_dim)
         self.q_theta = GaussianHead(obs_dim + action_dim, hidden_dim, self.z_dim)
         self.decoder_hidden, self.decoder_out = _mlp(self.z_dim, hidden_dim, obs_dim)
         self.decoder_log_std = nn.Parameter(th.zeros(obs_dim))
+        if forward_model == "residual":
+            self.dynamics_hidden, self.dynamics_out = _mlp(obs_dim + action_dim, hidden_dim, obs_dim)
         self.register_buffer("state_mean", th.zeros(obs_dim))
         self.register_buffer("state_std", th.ones(obs_dim))
         # the score threshold tau (NaN until set) and the number of gradient steps the model has been trained for
@@ -132,57 +162,78 @@ class DASPModel(nn.Module):
     def _sample(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
         return mean + th.exp(log_std) * th.randn_like(mean)
 
+    def _residual_next(self, obs_n: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The residual forward model's prediction s + g(s, a), in normalised units."""
+        return obs_n + fp32_output(self.dynamics_out, self.dynamics_hidden(th.cat([obs_n, actions], dim=-1)))
+
     def _terms(self, obs_n: th.Tensor, actions: th.Tensor, next_obs_n: th.Tensor | None = None) -> DASPLossTerms:
-        """The loss terms on normalised states (reparametrised single-sample estimates of the expectations).
+        """The terms of L_dasp on normalised states (reparametrised single-sample estimates of the expectations).
 
         With ``next_obs_n=None`` the next state is the model's own prediction (the score's L_dasp(s, a, s'_hat)).
-        Decoder passes that do not depend on each other share one batched call.
+        Decoder passes that do not depend on each other share one batched call. ``dynamics`` is left at zero.
         """
+        if next_obs_n is None and self.forward_model == "residual":
+            next_obs_n = self._residual_next(obs_n, actions)
         mean_theta, log_std_theta = self.q_theta(th.cat([obs_n, actions], dim=-1))
         z_theta = self._sample(mean_theta, log_std_theta)
-        if next_obs_n is None:  # predict s'_hat and reconstruct it through q_theta in one decoder pass
+        if next_obs_n is None:  # latent forward model: predict s'_hat and reconstruct it in one decoder pass
             next_obs_n, forward_pred = self._decode(th.cat([self._sample(mean_theta, log_std_theta), z_theta])).chunk(2)
             mean_psi, log_std_psi = self.q_psi(next_obs_n)
             reconstruction = self._decode(self._sample(mean_psi, log_std_psi))
         else:
             mean_psi, log_std_psi = self.q_psi(next_obs_n)
             reconstruction, forward_pred = self._decode(th.cat([self._sample(mean_psi, log_std_psi), z_theta])).chunk(2)
+        kl_prior = _kl_normal(mean_theta, log_std_theta, th.zeros_like(mean_theta), th.zeros_like(log_std_theta))
         return DASPLossTerms(
             reconstruction=self._nll(reconstruction, next_obs_n),
             forward=self._nll(forward_pred, next_obs_n),
-            kl_prior=_kl_normal(mean_theta, log_std_theta, th.zeros_like(mean_theta), th.zeros_like(log_std_theta)),
+            kl_prior=kl_prior,
             kl_match=_kl_normal(mean_psi, log_std_psi, mean_theta, log_std_theta),
+            dynamics=th.zeros_like(kl_prior),
         )
 
     def loss_terms(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor) -> DASPLossTerms:
-        """Per-sample terms of L_dasp(s, a, s') (``eq:obj_para`` with analytic KLs, ``eq:loss_dasp``).
+        """Per-sample terms of L_dasp(s, a, s') (``eq:obj_para`` with analytic KLs, ``eq:loss_dasp``), and the loss
+        of the residual forward model when there is one.
 
         :param obs: states s, raw units, shape (batch, obs_dim)
         :param actions: actions a, shape (batch, action_dim)
         :param next_obs: next states s', raw units
-        :return: the four per-sample terms
+        :return: the per-sample terms
         """
-        return self._terms(self._normalize(obs), actions, self._normalize(next_obs))
+        obs_n, next_obs_n = self._normalize(obs), self._normalize(next_obs)
+        terms = self._terms(obs_n, actions, next_obs_n)
+        if self.forward_model == "residual":
+            error = self._residual_next(obs_n, actions) - next_obs_n
+            terms = terms._replace(dynamics=0.5 * (error**2).sum(-1))
+        return terms
 
     def loss(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
-        """The training loss: batch mean of L_dasp(s, a, s'), the negative variational bound.
+        """The training loss: batch mean of L_dasp(s, a, s'), the negative variational bound, plus the residual
+        forward model's loss when there is one.
 
         :param obs: states s, raw units
         :param actions: actions a
         :param next_obs: next states s', raw units
         :return: scalar loss
         """
-        return self.loss_terms(obs, actions, next_obs).total.mean()
+        return self.loss_terms(obs, actions, next_obs).objective.mean()
 
     def predict_next(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """Sample the forward model P_hat(s'|s,a): z ~ q_theta(z|s,a), s' = mean of P_phi(s'|z). Differentiable in a.
+        """The forward model P_hat(s'|s,a), differentiable in a: a sample z ~ q_theta(z|s,a) decoded to the mean of
+        P_phi(s'|z) (``forward_model="latent"``), or s + g(s, a) (``"residual"``).
 
         :param obs: states, raw units
         :param actions: actions
         :return: predicted next states, raw units
         """
-        mean_theta, log_std_theta = self.q_theta(th.cat([self._normalize(obs), actions], dim=-1))
-        return self._decode(self._sample(mean_theta, log_std_theta)) * self.state_std + self.state_mean
+        obs_n = self._normalize(obs)
+        if self.forward_model == "residual":
+            next_obs_n = self._residual_next(obs_n, actions)
+        else:
+            mean_theta, log_std_theta = self.q_theta(th.cat([obs_n, actions], dim=-1))
+            next_obs_n = self._decode(self._sample(mean_theta, log_std_theta))
+        return next_obs_n * self.state_std + self.state_mean
 
     def density_loss(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor | None = None) -> th.Tensor:
         """Per-sample L_dasp(s, a, s') in nats per state dimension, with s' predicted by the model when not given.

@@ -184,6 +184,8 @@ class DASPPolicy(SACPolicy):
     :param share_features_extractor: whether actor and critics share the features extractor
     :param dasp_hidden_dim: width of the DASP model's hidden layers
     :param dasp_z_dim: size of the DASP model's latent code (None: twice the action size)
+    :param dasp_forward_model: the DASP model's forward model, ``"latent"`` (the paper) or ``"residual"``
+        (see :class:`DASPModel`)
     :param dasp_learning_rate: learning rate of the DASP model
     """
 
@@ -211,11 +213,13 @@ class DASPPolicy(SACPolicy):
         share_features_extractor: bool = False,
         dasp_hidden_dim: int = 256,
         dasp_z_dim: int | None = None,
+        dasp_forward_model: str = "latent",
         dasp_learning_rate: float = 3e-4,
     ):
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             optimizer_kwargs = {"fused": True}
         self.dasp_hidden_dim, self.dasp_z_dim, self.dasp_learning_rate = dasp_hidden_dim, dasp_z_dim, dasp_learning_rate
+        self.dasp_forward_model = dasp_forward_model
         super().__init__(
             observation_space,
             action_space,
@@ -239,7 +243,11 @@ class DASPPolicy(SACPolicy):
         super()._build(lr_schedule)
         obs_dim = int(np.prod(self.observation_space.shape))
         self.dasp_model = DASPModel(
-            obs_dim, get_action_dim(self.action_space), hidden_dim=self.dasp_hidden_dim, z_dim=self.dasp_z_dim
+            obs_dim,
+            get_action_dim(self.action_space),
+            hidden_dim=self.dasp_hidden_dim,
+            z_dim=self.dasp_z_dim,
+            forward_model=self.dasp_forward_model,
         ).to(self.device)
         self.dasp_model.optimizer = self.optimizer_class(  # type: ignore[assignment]
             self.dasp_model.parameters(), lr=self.dasp_learning_rate, **self.optimizer_kwargs
@@ -250,6 +258,7 @@ class DASPPolicy(SACPolicy):
         data.update(
             dasp_hidden_dim=self.dasp_hidden_dim,
             dasp_z_dim=self.dasp_z_dim,
+            dasp_forward_model=self.dasp_forward_model,
             dasp_learning_rate=self.dasp_learning_rate,
         )
         return data
