@@ -1,4 +1,5 @@
-"""Gradient steps per second of DASP (DASP term off and on, fp32 and bf16) against SB3's SAC with 10 critics.
+"""Gradient steps per second of DASP (DASP term off and on, fp32 and bf16, the DASP model's latent and residual
+forward models) against SB3's SAC with 10 critics.
 
 All runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which costs the
 update the same as real ones). Each configuration is warmed up, then timed over ``--steps`` gradient steps;
@@ -82,6 +83,8 @@ def main() -> None:
             "dasp_on_fp32": dict(dasp_alpha=0.1, precision="fp32"),
             "dasp_off_bf16": dict(dasp_alpha=0.0, precision="bf16"),
             "dasp_on_bf16": dict(dasp_alpha=0.1, precision="bf16"),
+            "dasp_on_res_fp32": dict(dasp_alpha=0.1, precision="fp32", forward_model="residual"),
+            "dasp_on_res_bf16": dict(dasp_alpha=0.1, precision="bf16", forward_model="residual"),
         }
         trainers = {}
         sac = SAC(
@@ -101,10 +104,12 @@ def main() -> None:
         for name, kwargs in configs.items():
             if kwargs is None:
                 continue
+            forward_model = kwargs.pop("forward_model", "latent")
             model = DASP(
                 "MlpPolicy",
                 env,
                 dataset=dataset,
+                policy_kwargs=dict(dasp_forward_model=forward_model),
                 n_critics=args.n_critics,
                 batch_size=args.batch_size,
                 dasp_pretrain_steps=10,
