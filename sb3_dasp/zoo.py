@@ -58,7 +58,9 @@ def sample_dasp_params(
     """
     Sample DASP hyperparameters (rl-zoo3's ``HYPERPARAMS_SAMPLER`` interface).
 
-    The ranges hold the paper's settings (``dasp_alpha`` 0.05-0.1, ``state_noise`` 0.001-0.07, 10 critics) inside.
+    The ranges hold the paper's settings (``dasp_alpha`` 0.05-0.1, ``state_noise`` 0.001-0.07, 10 critics) inside;
+    ``dasp_alpha`` spans the paper's ablation (0.01-100, Table 5), since at 0.1 the term weighs little here
+    (``benchmarks/RESULTS.md``).
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused: DASP has no action noise)
@@ -68,11 +70,12 @@ def sample_dasp_params(
     """
     params = {
         "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
-        "dasp_alpha": trial.suggest_float("dasp_alpha", 0.01, 1.0, log=True),
+        "dasp_alpha": trial.suggest_float("dasp_alpha", 0.01, 100.0, log=True),
         "state_noise": trial.suggest_float("state_noise", 1e-4, 0.1, log=True),
         "n_critics": trial.suggest_categorical("n_critics", [2, 5, 10]),
-        # "auto": the median DASP loss on the data; numbers are nats per (normalised) state dimension
-        "dasp_tau": trial.suggest_categorical("dasp_tau", ["auto", 0.01, 0.03, 0.1, 0.3]),
+        # "auto": the median DASP loss on the data; numbers are nats per (normalised) state dimension (on Hopper
+        # the data's loss has its 10% and 50% quantiles near -2.3 and -1.9; random actions reach +5)
+        "dasp_tau": trial.suggest_categorical("dasp_tau", ["auto", -2.5, -2.0, -1.0, 0.0]),
     }
     return convert_dasp_params(params)
 
