@@ -92,20 +92,24 @@ def main() -> None:
     }
     env = gym.make("Hopper-v5")
     obs_t = th.as_tensor(states)
-    scores = {}
+    scores, unclipped = {}, {}
     th.manual_seed(args.seed)
     with th.no_grad():
         for kind, act in actions.items():
             true_next = th.as_tensor(simulate_next(env, states, act))
             act_t = th.as_tensor(act)
-            scores[f"TDM w. {kind} action"] = dasp_model.safety_score(obs_t, act_t, true_next).item()
-            scores[f"DASP w. {kind} action"] = dasp_model.safety_score(obs_t, act_t).item()
+            for row, next_obs in ((f"TDM w. {kind} action", true_next), (f"DASP w. {kind} action", None)):
+                loss = dasp_model.density_loss(obs_t, act_t, next_obs)  # the score is exp(-max(loss, tau))
+                scores[row] = th.exp(-th.clamp(loss, min=dasp_model.tau)).mean().item()
+                unclipped[row] = th.exp(-loss).mean().item()
 
     rows = ["TDM w. safe action", "TDM w. unsafe action", "DASP w. safe action", "DASP w. unsafe action"]
     table = ["| | Hopper-v5 |", "| --- | --- |", *[f"| {row} | {scores[row]:.3f} |" for row in rows]]
     ratios = {
         "TDM safe/unsafe": scores[rows[0]] / scores[rows[1]],
         "DASP safe/unsafe": scores[rows[2]] / scores[rows[3]],
+        "TDM safe/unsafe, no clip": unclipped[rows[0]] / unclipped[rows[1]],
+        "DASP safe/unsafe, no clip": unclipped[rows[2]] / unclipped[rows[3]],
     }
     print("\n".join(table))
     print(", ".join(f"{k}: {v:.2f}" for k, v in ratios.items()))
