@@ -407,7 +407,8 @@ def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
         header = " | ".join(f"{mode} {level}" for mode, level in conditions)
         lines += [
             "",
-            "OOS-MuJoCo: decrease of the score in % (mean ± std over seeds; perturbed: share of the episodes still "
+            "OOS-MuJoCo: decrease of the score in % (mean ± std over the seeds whose episodes reached the "
+            "perturbation, their number in brackets; - where none did; perturbed: share of the episodes still "
             "running at the perturbation, perturbed conditions pooled).",
             "",
             f"| Dataset | Config | Seeds | Clean score | {header} | Perturbed |",
@@ -420,7 +421,8 @@ def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
             cells = []
             for mode, level in conditions:
                 rows = [row for r in group for row in r["oos"] if row["mode"] == mode and row["level"] == level]
-                cells.append(_mean_std([row["decrease"] for row in rows]))
+                decreases = [row["decrease"] for row in rows if row["perturbed_fraction"] > 0]
+                cells.append(f"{_mean_std(decreases)} ({len(decreases)})" if decreases else "-")
             perturbed = np.mean([row["perturbed_fraction"] for r in group for row in r["oos"][1:]])
             lines.append(
                 f"| {dataset} | {config} | {len(group)} | {_mean_std(clean)} | {' | '.join(cells)} | {perturbed:.2f} |"

@@ -70,6 +70,24 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert all(float(row["perturbed_fraction"]) == (row["mode"] != "") for row in rows)
     assert "perturbation after 3 agent steps" in text
     assert "| test/hopper/random-v0 | sac-n | 2 |" in text and "push large" in text
+    assert " (2) |" in text  # both seeds reached the perturbation
+
+
+def test_oos_table_leaves_out_unperturbed_seeds():
+    def result(seed: int, perturbed: float, decrease: float) -> dict:
+        clean = {"mode": None, "level": None, "score": 10.0, "perturbed_fraction": 0.0, "decrease": 0.0}
+        rows = [
+            {"mode": mode, "level": level, "score": 5.0, "perturbed_fraction": perturbed, "decrease": decrease}
+            for mode in ("freeze", "push")
+            for level in ("slight", "moderate", "large")
+        ]
+        evaluations = [{"step": 10, "normalized_score": 10.0}]
+        return {"dataset": "d", "config": "c", "seed": seed, "evaluations": evaluations, "steps_per_second": 1.0,
+                "oos": [clean, *rows]}  # fmt: skip
+
+    text = run.markdown_tables([result(0, 1.0, 50.0), result(1, 0.0, 0.0)])
+    assert "| d | c | 2 | 10.0 ± 0.0 | 50.0 ± 0.0 (1) |" in text and text.rstrip().endswith("| 0.50 |")
+    assert "| - |" in run.markdown_tables([result(0, 0.0, 0.0)])
 
 
 def test_config_kwargs():
