@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
+import sys
 from pathlib import Path
 
 import torch as th
@@ -64,8 +66,7 @@ def main() -> None:
         )
         rows.append(row)
     header = {
-        "command": "python benchmarks/term_scale.py "
-        + " ".join(f"--{k.replace('_', '-')} {' '.join(v) if isinstance(v, list) else v}" for k, v in vars(args).items()),
+        "command": shlex.join(["python", *sys.argv]),
         "machine": platform.machine(),
         "torch": th.__version__,
     }
