@@ -3,7 +3,8 @@ forward models) against SB3's SAC with 10 critics.
 
 All runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which costs the
 update the same as real ones). Each configuration is warmed up, then timed over ``--steps`` gradient steps;
-``--repeats`` alternating rounds give the median. Results are printed and written to ``--out`` (JSON lines).
+``--repeats`` alternating rounds give the median. ``--profile N`` then profiles N more steps of each and splits
+their self CPU time by operator group. Results are printed and written to ``--out`` (JSON lines).
 
     python benchmarks/throughput.py --steps 300 --repeats 3 --threads 2
 """
@@ -61,6 +62,28 @@ def time_steps(train, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+#: Operator groups of ``--profile``: the torch operators whose self time each group sums.
+PROFILE_GROUPS = {
+    "matmul": ("aten::bmm", "aten::baddbmm", "aten::addmm", "aten::mm"),
+    "copies and casts": ("aten::copy_",),
+    "relu fwd/bwd": ("aten::relu", "aten::clamp_min", "aten::threshold_backward"),
+    "optimizer": ("aten::_fused_adam_",),
+}
+
+
+def profile_steps(train, steps: int) -> dict[str, float]:
+    """Self CPU milliseconds per gradient step of ``train(steps)``, by operator group (the rest is "other")."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        train(steps)
+    totals = dict.fromkeys([*PROFILE_GROUPS, "other"], 0.0)
+    for event in prof.key_averages():
+        group = next((name for name, ops in PROFILE_GROUPS.items() if event.key in ops), "other")
+        totals[group] += event.self_cpu_time_total / 1000 / steps
+    return {name: round(ms, 2) for name, ms in totals.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="timed gradient steps per round")
@@ -69,6 +92,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--n-critics", type=int, default=10)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--profile", type=int, default=0, help="also profile this many steps per configuration")
     parser.add_argument("--out", default=str(Path(__file__).with_name("throughput.jsonl")))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -129,6 +153,7 @@ def main() -> None:
         for _ in range(args.repeats):
             for name, train in trainers.items():
                 rates[name].append(time_steps(train, args.steps))
+        profiles = {name: profile_steps(train, args.profile) for name, train in trainers.items() if args.profile}
 
     medians = {name: statistics.median(r) for name, r in rates.items()}
     base = medians["sb3_sac"]
@@ -145,7 +170,12 @@ def main() -> None:
     lines = [header]
     for name, rate in medians.items():
         row = {"config": name, "steps_per_s": round(rate, 1), "x_sb3": round(rate / base, 2), "rounds": rates[name]}
-        print(f"{name:>15}: {rate:7.1f} steps/s  {rate / base:5.2f}x SB3 SAC(n_critics={args.n_critics})")
+        print(f"{name:>16}: {rate:7.1f} steps/s  {rate / base:5.2f}x SB3 SAC(n_critics={args.n_critics})")
+        if name in profiles:
+            row["profile_ms_per_step"] = profiles[name]
+            print(
+                " " * 18 + "profile, self CPU ms per step: " + ", ".join(f"{k} {v}" for k, v in profiles[name].items())
+            )
         lines.append(row)
     with open(args.out, "a") as out:
         for line in lines:
