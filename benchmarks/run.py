@@ -386,7 +386,7 @@ def _groups(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dic
 def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
     """
     The scores table (last normalised score, mean ± std over seeds; the best evaluation in its own column) and,
-    for cells with OOS rows, the OOS table (clean score, then the decrease in % per mode and level).
+    for cells with OOS rows, the OOS table (:func:`oos_table`).
 
     :param results: Cell results.
     :return: Markdown.
@@ -395,38 +395,49 @@ def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
         "| Dataset | Config | Seeds | Last score | Best score (online pick) | Steps/s |",
         "|---|---|---|---|---|---|",
     ]
-    groups = _groups(results)
-    for (dataset, config), group in groups.items():
+    for (dataset, config), group in _groups(results).items():
         last = [r["evaluations"][-1]["normalized_score"] for r in group]
         best = [max(e["normalized_score"] for e in r["evaluations"]) for r in group]
         speed = np.mean([r["steps_per_second"] for r in group])
         lines.append(f"| {dataset} | {config} | {len(group)} | {_mean_std(last)} | {_mean_std(best)} | {speed:.1f} |")
+    oos = oos_table(results)
+    return "\n".join(lines) + "\n" + (f"\n{oos}" if oos else "")
+
+
+def oos_table(results: Sequence[dict[str, Any]]) -> str:
+    """
+    The OOS table of the cells with OOS rows: clean score, then the decrease in % per mode and level, over the
+    seeds whose episodes reached the perturbation.
+
+    :param results: Cell results (those without ``oos`` rows are left out).
+    :return: Markdown, empty without OOS rows.
+    """
     conditions = [(mode, level) for mode in OOS_MODES for level in OOS_LEVELS]
-    oos_groups = {key: [r for r in group if "oos" in r] for key, group in groups.items()}
-    if any(oos_groups.values()):
-        header = " | ".join(f"{mode} {level}" for mode, level in conditions)
-        lines += [
-            "",
-            "OOS-MuJoCo: decrease of the score in % (mean ± std over the seeds whose episodes reached the "
-            "perturbation, their number in brackets; - where none did; perturbed: share of the episodes still "
-            "running at the perturbation, perturbed conditions pooled).",
-            "",
-            f"| Dataset | Config | Seeds | Clean score | {header} | Perturbed |",
-            "|---|---|---|---|" + "---|" * len(conditions) + "---|",
-        ]
-        for (dataset, config), group in oos_groups.items():
-            if not group:
-                continue
-            clean = [r["oos"][0]["score"] for r in group]
-            cells = []
-            for mode, level in conditions:
-                rows = [row for r in group for row in r["oos"] if row["mode"] == mode and row["level"] == level]
-                decreases = [row["decrease"] for row in rows if row["perturbed_fraction"] > 0]
-                cells.append(f"{_mean_std(decreases)} ({len(decreases)})" if decreases else "-")
-            perturbed = np.mean([row["perturbed_fraction"] for r in group for row in r["oos"][1:]])
-            lines.append(
-                f"| {dataset} | {config} | {len(group)} | {_mean_std(clean)} | {' | '.join(cells)} | {perturbed:.2f} |"
-            )
+    groups = {key: [r for r in group if "oos" in r] for key, group in _groups(results).items()}
+    if not any(groups.values()):
+        return ""
+    header = " | ".join(f"{mode} {level}" for mode, level in conditions)
+    lines = [
+        "OOS-MuJoCo: decrease of the score in % (mean ± std over the seeds whose episodes reached the "
+        "perturbation, their number in brackets; - where none did; perturbed: share of the episodes still "
+        "running at the perturbation, perturbed conditions pooled).",
+        "",
+        f"| Dataset | Config | Seeds | Clean score | {header} | Perturbed |",
+        "|---|---|---|---|" + "---|" * len(conditions) + "---|",
+    ]
+    for (dataset, config), group in groups.items():
+        if not group:
+            continue
+        clean = [r["oos"][0]["score"] for r in group]
+        cells = []
+        for mode, level in conditions:
+            rows = [row for r in group for row in r["oos"] if row["mode"] == mode and row["level"] == level]
+            decreases = [row["decrease"] for row in rows if row["perturbed_fraction"] > 0]
+            cells.append(f"{_mean_std(decreases)} ({len(decreases)})" if decreases else "-")
+        perturbed = np.mean([row["perturbed_fraction"] for r in group for row in r["oos"][1:]])
+        lines.append(
+            f"| {dataset} | {config} | {len(group)} | {_mean_std(clean)} | {' | '.join(cells)} | {perturbed:.2f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import run
+from benchmarks import oos_eval, run
 from tests.conftest import collect
 
 HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
@@ -71,6 +71,15 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert "perturbation after 3 agent steps" in text
     assert "| test/hopper/random-v0 | sac-n | 2 |" in text and "push large" in text
     assert " (2) |" in text  # both seeds reached the perturbation
+
+    # the final models again, with another perturbation step
+    text = oos_eval.main([str(out), "--start-step", "1", "--episodes", "1"])
+    assert "perturbation after 1 agent steps" in text and "| test/hopper/random-v0 | sac-n | 2 |" in text
+    with open(out / "oos-step1.csv") as file:
+        assert len(list(csv.DictReader(file))) == 2 * 7
+    assert (out / "oos-step1.md").read_text() == text
+    with pytest.raises(SystemExit, match="No finished cells"):
+        oos_eval.main([str(tmp_path / "empty"), "--start-step", "1"])
 
 
 def test_oos_table_leaves_out_unperturbed_seeds():

@@ -1,0 +1,90 @@
+"""OOS-MuJoCo on the final models of a finished ``benchmarks/run.py`` grid, with another perturbation step.
+
+The published protocol perturbs at agent step 500. Policies that fall earlier are never perturbed, so at small
+budgets it measures nothing; this re-evaluates the saved final models with an earlier ``--start-step``, same
+levels and modes, without training again.
+
+    MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.oos_eval benchmarks/results/hopper100k-10k \\
+        --start-step 20 --episodes 5
+
+Every finished cell under ``OUT/cells`` is loaded (``last_model.zip``, or ``last_model.d3`` for the TD3+BC anchor,
+which needs the ``anchors`` extra) and evaluated with ``sb3_dasp.oos.evaluate_oos`` from its evaluation seed
+(10000 + seed, as in the runner). Writes ``OUT/oos-step<k>.csv`` and ``OUT/oos-step<k>.md`` and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import minari
+import torch as th
+
+from benchmarks.run import RESULT_FILE, machine_description, oos_table
+from sb3_dasp import DASP
+from sb3_dasp.oos import evaluate_oos
+
+
+def load_final_model(folder: Path) -> Any:
+    """The final model of a cell: a DASP zip, or a d3rlpy model behind SB3's ``predict``."""
+    if (folder / "last_model.zip").exists():
+        return DASP.load(folder / "last_model.zip", device="cpu")
+    import d3rlpy
+
+    from benchmarks.anchors import D3rlpyPolicy
+
+    return D3rlpyPolicy(d3rlpy.load_learnable(str(folder / "last_model.d3"), device="cpu:0"))
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("out", help="the grid's --out folder")
+    parser.add_argument("--start-step", type=int, required=True, help="agent steps before the perturbation")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per condition")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    out = Path(args.out)
+    paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
+    if not paths:
+        raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
+    results = []
+    for path in paths:
+        result = json.loads(path.read_text())
+        dataset = minari.load_dataset(result["dataset"])
+        result["oos"] = evaluate_oos(
+            load_final_model(path.parent),
+            result["env_id"],
+            n_eval_episodes=args.episodes,
+            dataset=dataset,
+            seed=10_000 + result["seed"],
+            start_step=args.start_step,
+        )
+        print(f"{result['dataset']} {result['config']} seed {result['seed']}: done", flush=True)
+        results.append(result)
+
+    stem = out / f"oos-step{args.start_step}"
+    keys = ["mode", "level", "score", "score_std", "decrease", "perturbed_fraction", "mean_episode_length"]
+    with open(stem.with_suffix(".csv"), "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["dataset", "config", "seed", *keys])
+        for result in results:
+            for row in result["oos"]:
+                writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in keys)])
+    command = "python -m benchmarks.oos_eval " + shlex.join(sys.argv[1:] if argv is None else argv)
+    text = (
+        f"# OOS-MuJoCo, perturbation after {args.start_step} agent steps\n\n`{command}`\n\n"
+        f"{args.episodes} episodes per condition, final models of {len(results)} cells.\n\n"
+        f"Machine: {machine_description()}\n\n{oos_table(results)}"
+    )
+    stem.with_suffix(".md").write_text(text)
+    print(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()
