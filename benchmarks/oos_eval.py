@@ -15,7 +15,6 @@ which needs the ``anchors`` extra) and evaluated with ``sb3_dasp.oos.evaluate_oo
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shlex
 import sys
@@ -25,7 +24,7 @@ from typing import Any
 import minari
 import torch as th
 
-from benchmarks.run import RESULT_FILE, machine_description, oos_table
+from benchmarks.run import RESULT_FILE, machine_description, oos_table, write_oos_csv
 from sb3_dasp import DASP
 from sb3_dasp.oos import evaluate_oos
 
@@ -68,13 +67,7 @@ def main(argv: list[str] | None = None) -> str:
         results.append(result)
 
     stem = out / f"oos-step{args.start_step}"
-    keys = ["mode", "level", "score", "score_std", "decrease", "perturbed_fraction", "mean_episode_length"]
-    with open(stem.with_suffix(".csv"), "w", newline="") as file:
-        writer = csv.writer(file)
-        writer.writerow(["dataset", "config", "seed", *keys])
-        for result in results:
-            for row in result["oos"]:
-                writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in keys)])
+    write_oos_csv(results, stem.with_suffix(".csv"))
     command = "python -m benchmarks.oos_eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     text = (
         f"# OOS-MuJoCo, perturbation after {args.start_step} agent steps\n\n`{command}`\n\n"

@@ -363,13 +363,23 @@ def write_csvs(results: Sequence[dict[str, Any]], out_dir: Path) -> None:
                 writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in EVAL_KEYS)])
     oos = [result for result in results if "oos" in result]
     if oos:
-        with open(out_dir / "oos.csv", "w", newline="") as file:
-            writer = csv.writer(file)
-            keys = ["mode", "level", "score", "score_std", "decrease", "perturbed_fraction", "mean_episode_length"]
-            writer.writerow(["dataset", "config", "seed", *keys])
-            for result in oos:
-                for row in result["oos"]:
-                    writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in keys)])
+        write_oos_csv(oos, out_dir / "oos.csv")
+
+
+def write_oos_csv(results: Sequence[dict[str, Any]], path: Path) -> None:
+    """
+    Write the OOS rows of cell results as a CSV, one row per cell and condition.
+
+    :param results: Cell results with ``oos`` rows.
+    :param path: The CSV file.
+    """
+    keys = ["mode", "level", "score", "score_std", "decrease", "perturbed_fraction", "mean_episode_length"]
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["dataset", "config", "seed", *keys])
+        for result in results:
+            for row in result["oos"]:
+                writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in keys)])
 
 
 def _mean_std(values: Sequence[float]) -> str:
