@@ -99,8 +99,8 @@ def main() -> None:
             true_next = th.as_tensor(simulate_next(env, states, act))
             act_t = th.as_tensor(act)
             for row, next_obs in ((f"TDM w. {kind} action", true_next), (f"DASP w. {kind} action", None)):
-                loss = dasp_model.density_loss(obs_t, act_t, next_obs)  # the score is exp(-max(loss, tau))
-                scores[row] = th.exp(-th.clamp(loss, min=dasp_model.tau)).mean().item()
+                loss = dasp_model.density_loss(obs_t, act_t, next_obs)
+                scores[row] = th.exp(dasp_model.score_from_loss(loss)).mean().item()
                 unclipped[row] = th.exp(-loss).mean().item()
 
     rows = ["TDM w. safe action", "TDM w. unsafe action", "DASP w. safe action", "DASP w. unsafe action"]

@@ -139,6 +139,7 @@ def test_score_is_clipped_at_tau(pretrained):
     loss = dasp_model.density_loss(data.observations, actions)
     th.manual_seed(3)
     score = dasp_model.score(data.observations, actions)
+    assert th.equal(score, dasp_model.score_from_loss(loss))
     clipped = loss < dasp_model.tau
     assert 0.2 < clipped.float().mean() < 0.8  # tau is the median of the data's loss
     assert th.all(score[clipped] == -dasp_model.tau)

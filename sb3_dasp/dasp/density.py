@@ -260,9 +260,17 @@ class DASPModel(nn.Module):
         :param next_obs: next states to score instead of the model's prediction (the true simulator's, say)
         :return: per-sample score, shape (batch,)
         """
+        return self.score_from_loss(self.density_loss(obs, actions, next_obs))
+
+    def score_from_loss(self, loss: th.Tensor) -> th.Tensor:
+        """The score R = ``-max(L, tau)`` of per-sample losses L from :meth:`density_loss`.
+
+        :param loss: per-sample L_dasp in nats per state dimension
+        :return: per-sample score
+        """
         if th.isnan(self.tau):
             raise RuntimeError("DASPModel.tau is not set: pretrain the model (DASP.pretrain_dasp) or set_tau() first")
-        return -th.clamp(self.density_loss(obs, actions, next_obs), min=self.tau)
+        return -th.clamp(loss, min=self.tau)
 
     def safety_score(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor | None = None) -> th.Tensor:
         """The safety measure of the paper's validity study (Table 4): mean of exp(R(s, a)) over the batch.
