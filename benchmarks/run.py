@@ -108,7 +108,8 @@ def config_kwargs(config: str, env_name: str) -> dict[str, Any] | None:
         return {"dasp_alpha": 0.0}
     if config.startswith("dasp") and config.endswith("-res"):
         kwargs = config_kwargs(config.removesuffix("-res"), env_name)
-        return {**kwargs, "policy_kwargs": {"dasp_forward_model": "residual"}} if kwargs else kwargs
+        assert kwargs is not None  # a DASP configuration
+        return {**kwargs, "policy_kwargs": {"dasp_forward_model": "residual"}}
     table = PAPER_OOS_HYPERPARAMS if config == "dasp-oos" else PAPER_HYPERPARAMS
     if env_name not in table:
         raise ValueError(f"No paper DASP settings for {env_name!r} (known: {sorted(table)})")

@@ -107,8 +107,12 @@ def main() -> None:
             "dasp_on_fp32": dict(dasp_alpha=0.1, precision="fp32"),
             "dasp_off_bf16": dict(dasp_alpha=0.0, precision="bf16"),
             "dasp_on_bf16": dict(dasp_alpha=0.1, precision="bf16"),
-            "dasp_on_res_fp32": dict(dasp_alpha=0.1, precision="fp32", forward_model="residual"),
-            "dasp_on_res_bf16": dict(dasp_alpha=0.1, precision="bf16", forward_model="residual"),
+            "dasp_on_res_fp32": dict(
+                dasp_alpha=0.1, precision="fp32", policy_kwargs=dict(dasp_forward_model="residual")
+            ),
+            "dasp_on_res_bf16": dict(
+                dasp_alpha=0.1, precision="bf16", policy_kwargs=dict(dasp_forward_model="residual")
+            ),
         }
         trainers = {}
         sac = SAC(
@@ -128,12 +132,10 @@ def main() -> None:
         for name, kwargs in configs.items():
             if kwargs is None:
                 continue
-            forward_model = kwargs.pop("forward_model", "latent")
             model = DASP(
                 "MlpPolicy",
                 env,
                 dataset=dataset,
-                policy_kwargs=dict(dasp_forward_model=forward_model),
                 n_critics=args.n_critics,
                 batch_size=args.batch_size,
                 dasp_pretrain_steps=10,
