@@ -51,20 +51,18 @@ def main(argv: list[str] | None = None) -> str:
     paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
     if not paths:
         raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
-    results = []
-    for path in paths:
-        result = json.loads(path.read_text())
-        dataset = minari.load_dataset(result["dataset"])
+    results = [json.loads(path.read_text()) for path in paths]
+    datasets = {dataset_id: minari.load_dataset(dataset_id) for dataset_id in {r["dataset"] for r in results}}
+    for path, result in zip(paths, results, strict=True):
         result["oos"] = evaluate_oos(
             load_final_model(path.parent),
             result["env_id"],
             n_eval_episodes=args.episodes,
-            dataset=dataset,
+            dataset=datasets[result["dataset"]],
             seed=10_000 + result["seed"],
             start_step=args.start_step,
         )
         print(f"{result['dataset']} {result['config']} seed {result['seed']}: done", flush=True)
-        results.append(result)
 
     stem = out / f"oos-step{args.start_step}"
     write_oos_csv(results, stem.with_suffix(".csv"))
