@@ -3,8 +3,9 @@ forward models) against SB3's SAC with 10 critics.
 
 All runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which costs the
 update the same as real ones). Each configuration is warmed up, then timed over ``--steps`` gradient steps;
-``--repeats`` alternating rounds give the median. ``--profile N`` then profiles N more steps of each and splits
-their self CPU time by operator group. Results are printed and written to ``--out`` (JSON lines).
+``--repeats`` alternating rounds give the median rate and the median of the per-round ratios to SB3.
+``--configs`` picks configurations (SB3's SAC always runs). ``--profile N`` then profiles N more steps of each
+and splits their self CPU time by operator group. Results are printed and written to ``--out`` (JSON lines).
 
     python benchmarks/throughput.py --steps 300 --repeats 3 --threads 2
 """
@@ -92,6 +93,9 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--n-critics", type=int, default=10)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--configs", nargs="+", default=None, help="configurations to time besides sb3_sac (default: all)"
+    )
     parser.add_argument("--profile", type=int, default=0, help="also profile this many steps per configuration")
     parser.add_argument("--out", default=str(Path(__file__).with_name("throughput.jsonl")))
     args = parser.parse_args()
@@ -113,6 +117,12 @@ def main() -> None:
             "dasp_on_res_bf16": dict(
                 dasp_alpha=0.1, precision="bf16", policy_kwargs=dict(dasp_forward_model="residual")
             ),
+        }
+        unknown = set(args.configs or ()) - set(configs)
+        if unknown:
+            parser.error(f"unknown --configs {sorted(unknown)}; choose from {sorted(configs)}")
+        configs = {
+            name: kwargs for name, kwargs in configs.items() if kwargs is None or name in (args.configs or configs)
         }
         trainers = {}
         sac = SAC(
@@ -162,7 +172,11 @@ def main() -> None:
     machine = f"{platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} amx_bf16={cpu_has_amx()}"
     header = {
         "command": "python benchmarks/throughput.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "out"),
+        + " ".join(
+            f"--{k.replace('_', '-')} {' '.join(v) if isinstance(v, list) else v}"
+            for k, v in vars(args).items()
+            if k != "out" and v is not None
+        ),
         "machine": machine.strip(),
         "torch": th.__version__,
         "threads": args.threads,
@@ -171,8 +185,19 @@ def main() -> None:
     print(json.dumps(header))
     lines = [header]
     for name, rate in medians.items():
-        row = {"config": name, "steps_per_s": round(rate, 1), "x_sb3": round(rate / base, 2), "rounds": rates[name]}
-        print(f"{name:>16}: {rate:7.1f} steps/s  {rate / base:5.2f}x SB3 SAC(n_critics={args.n_critics})")
+        # the ratio within each round, where both ran seconds apart, is less exposed to a noisy machine
+        paired = statistics.median(r / b for r, b in zip(rates[name], rates["sb3_sac"], strict=True))
+        row = {
+            "config": name,
+            "steps_per_s": round(rate, 1),
+            "x_sb3": round(rate / base, 2),
+            "x_sb3_paired": round(paired, 2),
+            "rounds": rates[name],
+        }
+        print(
+            f"{name:>16}: {rate:7.1f} steps/s  {rate / base:5.2f}x SB3 SAC(n_critics={args.n_critics})"
+            f"  (median of per-round ratios {paired:.2f}x)"
+        )
         if name in profiles:
             row["profile_ms_per_step"] = profiles[name]
             print(

@@ -301,9 +301,10 @@ def test_bad_arguments(hopper_dataset, kwargs, match):
         DASP("MlpPolicy", dataset=hopper_dataset, **kwargs)
 
 
-def test_float32_head_matches_autograd():
+@pytest.mark.parametrize("out_features", [1, 4])  # the broadcast product and the matmul input gradient
+def test_float32_head_matches_autograd(out_features):
     th.manual_seed(0)
-    layer = EnsembleLinear(3, 8, 1)
+    layer = EnsembleLinear(3, 8, out_features)
     x = th.randn(3, 5, 8).bfloat16().requires_grad_(True)
     out = layer.forward_fp32(x)
     assert out.dtype == th.float32

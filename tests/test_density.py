@@ -10,6 +10,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_dasp import DASP, DASPModel
 from sb3_dasp.common import frozen
+from sb3_dasp.dasp.density import _kl_normal, _kl_standard_normal
 from tests.conftest import collect, point_mass_policy
 
 TINY = dict(
@@ -79,6 +80,14 @@ def test_loss_terms_are_finite_and_kls_nonnegative():
     assert all(term.shape == (8,) for term in terms)
     assert (terms.kl_prior >= 0).all() and (terms.kl_match >= 0).all()
     th.testing.assert_close(model.loss(th.zeros(3, 4), th.zeros(3, 2), th.zeros(3, 4)).shape, th.Size([]))
+
+
+def test_kl_against_the_prior_is_the_general_kl():
+    th.manual_seed(0)
+    mean, log_std = th.randn(8, 3), th.randn(8, 3)
+    zeros = th.zeros_like(mean)
+    th.testing.assert_close(_kl_standard_normal(mean, log_std), _kl_normal(mean, log_std, zeros, zeros))
+    th.testing.assert_close(_kl_standard_normal(zeros, zeros), th.zeros(8))
 
 
 def test_loss_falls_during_pretraining(point_dataset):

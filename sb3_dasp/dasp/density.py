@@ -75,6 +75,11 @@ def _kl_normal(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_s
     return 0.5 * (var_ratio + mahalanobis - 1.0).sum(-1) + (log_std_q - log_std_p).sum(-1)
 
 
+def _kl_standard_normal(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    """Closed-form ``KL(N(mean, std^2) || N(0, I))`` of a diagonal Gaussian, summed over dimensions."""
+    return 0.5 * (th.exp(2 * log_std) + mean**2 - 1.0).sum(-1) - log_std.sum(-1)
+
+
 class DASPModel(nn.Module):
     """
     The DASP module (paper, section 4.2): encoders q_psi(z|s') and q_theta(z|s,a), decoder P_phi(s'|z), prior
@@ -183,7 +188,7 @@ class DASPModel(nn.Module):
         else:
             mean_psi, log_std_psi = self.q_psi(next_obs_n)
             reconstruction, forward_pred = self._decode(th.cat([self._sample(mean_psi, log_std_psi), z_theta])).chunk(2)
-        kl_prior = _kl_normal(mean_theta, log_std_theta, th.zeros_like(mean_theta), th.zeros_like(log_std_theta))
+        kl_prior = _kl_standard_normal(mean_theta, log_std_theta)
         return DASPLossTerms(
             reconstruction=self._nll(reconstruction, next_obs_n),
             forward=self._nll(forward_pred, next_obs_n),

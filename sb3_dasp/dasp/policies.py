@@ -53,8 +53,8 @@ class _Float32EnsembleHead(th.autograd.Function):
     """``baddbmm(bias, x, weight)`` in float32 for low-precision activations ``x`` (a width-1 output layer).
 
     Autograd's own graph for ``baddbmm(bias, x.float(), weight)`` runs the width-1 input gradient as a slow
-    outer-product matmul and casts twice; here the float32 copy of ``x`` made for the forward pass serves the
-    weight gradient, and the input gradient is returned in ``x``'s dtype.
+    outer-product matmul in float32 and casts it; here it is one broadcast product in ``x``'s dtype, and the
+    float32 copy of ``x`` made for the forward pass serves the weight gradient.
     """
 
     @staticmethod
@@ -67,7 +67,10 @@ class _Float32EnsembleHead(th.autograd.Function):
     @staticmethod
     def backward(ctx: Any, grad: th.Tensor) -> tuple[th.Tensor | None, ...]:
         x32, weight = ctx.saved_tensors
-        grad_x = th.bmm(grad, weight.transpose(1, 2)).to(ctx.x_dtype) if ctx.needs_input_grad[0] else None
+        grad_x = None
+        if ctx.needs_input_grad[0]:
+            grad_x, weight_t = grad.to(ctx.x_dtype), weight.transpose(1, 2).to(ctx.x_dtype)
+            grad_x = grad_x * weight_t if weight.shape[-1] == 1 else th.bmm(grad_x, weight_t)
         grad_weight = th.bmm(x32.transpose(1, 2), grad) if ctx.needs_input_grad[1] else None
         grad_bias = grad.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
         return grad_x, grad_weight, grad_bias
