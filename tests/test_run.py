@@ -6,9 +6,11 @@ import csv
 import importlib.util
 from pathlib import Path
 
+import minari
+import numpy as np
 import pytest
 
-from benchmarks import oos_eval, run
+from benchmarks import oos_eval, q_quality, run
 from tests.conftest import collect
 
 HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
@@ -80,6 +82,23 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert (out / "oos-step1.md").read_text() == text
     with pytest.raises(SystemExit, match="No finished cells"):
         oos_eval.main([str(tmp_path / "empty"), "--start-step", "1"])
+
+    # the critics' fit to the data's returns-to-go
+    text = q_quality.main([str(out), "--states", "50"])
+    assert "| fp32 | sac-n | 2 |" in text and (out / "q_quality.md").read_text() == text
+    with pytest.raises(SystemExit, match="No DASP / SAC-N cells"):
+        q_quality.main([str(out), "--configs", "dasp"])
+
+
+def test_returns_to_go(hopper_ids):
+    dataset = minari.load_dataset(hopper_ids[0])
+    observations, actions, returns = q_quality.returns_to_go(dataset, gamma=0.9)
+    episode = next(dataset.iterate_episodes())
+    assert episode.terminations[-1]  # a random hopper falls: every step of the episode is kept
+    expected = sum(0.9**t * r for t, r in enumerate(episode.rewards))
+    assert returns[0] == pytest.approx(expected)
+    np.testing.assert_array_equal(observations[0], episode.observations[0])
+    assert len(observations) == len(actions) == len(returns) <= dataset.total_steps
 
 
 def test_oos_table_leaves_out_unperturbed_seeds():

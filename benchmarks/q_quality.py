@@ -1,0 +1,138 @@
+"""Critic fit of the final models of finished ``benchmarks/run.py`` grids: Q(s, a) of the data against its
+discounted return-to-go, for comparing grids that differ in one setting (``--precision fp32`` and ``bf16``, say).
+
+    MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.q_quality \\
+        benchmarks/results/hopper100k-10k benchmarks/results/hopper100k-10k-bf16 --configs sac-n dasp-a10-res
+
+For every finished DASP / SAC-N cell of each grid, ``last_model.zip`` is loaded and its critics are evaluated on
+``--states`` dataset transitions (the same ones for every model, drawn with ``--seed``). The return-to-go G of a
+transition is the discounted sum of the rewards to the end of its episode; transitions of truncated episodes whose
+remaining steps carry more than 1% of the discount mass are left out, so G is within 1% of the true discounted
+return of the behaviour policy. Printed and written to ``--out`` (markdown), per grid and configuration over seeds:
+the last normalised score, the min-over-critics Q, its bias ``Q - G`` and its correlation with G.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import minari
+import numpy as np
+import torch as th
+
+from benchmarks.run import RESULT_FILE, machine_description
+from sb3_dasp import DASP
+
+
+def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Observations, actions and discounted returns-to-go of the transitions whose return-to-go is within 1%.
+
+    :param dataset: the Minari dataset
+    :param gamma: discount factor
+    :return: ``(observations, actions, returns)`` of the kept transitions
+    """
+    horizon = math.ceil(math.log(0.01) / math.log(gamma))  # gamma ** horizon < 0.01
+    observations, actions, returns = [], [], []
+    for episode in dataset.iterate_episodes():
+        rewards = np.asarray(episode.rewards, dtype=np.float64)
+        discounted = np.zeros(len(rewards))
+        running = 0.0
+        for t in range(len(rewards) - 1, -1, -1):
+            running = rewards[t] + gamma * running
+            discounted[t] = running
+        keep = len(rewards) if episode.terminations[-1] else max(len(rewards) - horizon, 0)
+        observations.append(episode.observations[:keep])
+        actions.append(episode.actions[:keep])
+        returns.append(discounted[:keep])
+    return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
+
+
+def critic_fit(model: DASP, observations: np.ndarray, actions: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+    """Min-over-critics Q of the transitions against their returns-to-go.
+
+    :return: mean Q, mean G, mean bias ``Q - G`` and the Pearson correlation of Q and G
+    """
+    model.policy.set_training_mode(False)
+    with th.no_grad():
+        obs = th.as_tensor(observations, dtype=th.float32, device=model.device)
+        act = th.as_tensor(actions, dtype=th.float32, device=model.device)
+        q = model.critic(obs, act).min(dim=0).values.cpu().numpy().astype(np.float64)
+    return {
+        "q": float(q.mean()),
+        "return": float(returns.mean()),
+        "bias": float((q - returns).mean()),
+        "corr": float(np.corrcoef(q, returns)[0, 1]),
+    }
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("grids", nargs="+", help="--out folders of finished grids")
+    parser.add_argument("--configs", nargs="+", default=None, help="configurations to include (default: all)")
+    parser.add_argument("--states", type=int, default=5000, help="dataset transitions per model")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the transitions' draw")
+    parser.add_argument("--out", default=None, help="markdown output (default: <first grid>/q_quality.md)")
+    args = parser.parse_args(argv)
+    if args.states < 2:
+        parser.error(f"--states {args.states}: need at least 2 transitions for a correlation")
+    th.set_num_threads(1)
+    cells = []
+    for grid in map(Path, args.grids):
+        paths = sorted(grid.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
+        if not paths:
+            raise SystemExit(f"No finished cells under {grid}/cells: run benchmarks/run.py with --out {grid} first")
+        for path in paths:
+            result = json.loads(path.read_text())
+            if (path.parent / "last_model.zip").exists() and (args.configs is None or result["config"] in args.configs):
+                cells.append((grid, path.parent, result))
+    if not cells:
+        raise SystemExit(f"No DASP / SAC-N cells with configs {args.configs} in {args.grids}")
+
+    data: dict[tuple[str, float], tuple[np.ndarray, ...]] = {}
+    rows: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
+    for grid, folder, result in cells:
+        model = DASP.load(folder / "last_model.zip", device="cpu")
+        key = (result["dataset"], model.gamma)
+        if key not in data:
+            observations, actions, returns = returns_to_go(minari.load_dataset(result["dataset"]), model.gamma)
+            pick = np.random.default_rng(args.seed).choice(len(returns), min(args.states, len(returns)), replace=False)
+            data[key] = observations[pick], actions[pick], returns[pick]
+        fit = critic_fit(model, *data[key])
+        fit["score"] = result["evaluations"][-1]["normalized_score"]
+        rows[str(grid), result["settings"]["precision"], result["config"]].append(fit)
+        print(f"{folder}: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.items()), flush=True)
+
+    def mean_std(values: list[float], digits: int) -> str:
+        return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
+
+    lines = [
+        "Command: `python -m benchmarks.q_quality " + shlex.join(sys.argv[1:] if argv is None else argv) + "`",
+        "",
+        f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
+        "",
+        "| Grid | Precision | Config | Seeds | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
+        "| Corr(Q, G) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (grid, precision, config), fits in rows.items():
+        column = {name: [fit[name] for fit in fits] for name in fits[0]}
+        lines.append(
+            f"| {grid} | {precision} | {config} | {len(fits)} | {mean_std(column['score'], 1)} | "
+            f"{mean_std(column['q'], 1)} | {mean_std(column['return'], 1)} | {mean_std(column['bias'], 1)} | "
+            f"{mean_std(column['corr'], 2)} |"
+        )
+    report = "\n".join(lines) + "\n"
+    out = Path(args.out) if args.out else Path(args.grids[0]) / "q_quality.md"
+    out.write_text(report)
+    print(report)
+    return report
+
+
+if __name__ == "__main__":
+    main()
