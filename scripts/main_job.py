@@ -6,7 +6,7 @@ shipped with the package, and says so. It prints the dataset used, the normalise
 the model and a JSON summary were written.
 
     python scripts/main_job.py                       # about 10 minutes on 2 CPU cores
-    python scripts/main_job.py --steps 1000000 --pretrain-steps 100000 --precision auto   # a full run
+    python scripts/main_job.py --steps 1000000 --pretrain-steps 100000   # a full run
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=15_000, help="gradient steps of offline RL")
     parser.add_argument("--pretrain-steps", type=int, default=5_000, help="gradient steps of DASP pretraining")
     parser.add_argument("--collect", type=int, default=100_000, help="transitions of the local fallback dataset")
-    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="dasp_hopper", help="path of the saved model (.zip is added)")

@@ -201,9 +201,10 @@ def test_normalized_observations_are_saved_and_used(hopper_dataset):
     assert th.equal(model.critic.features_extractor.obs_mean, extractor.obs_mean)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", "bf16", "auto"])
 def test_precisions_train(hopper_dataset, precision):
     model = DASP("MlpPolicy", dataset=hopper_dataset, precision=precision, **SMALL)
+    assert model._precision == resolve_precision(precision, model.device)
     model.learn(20)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
     assert all(p.dtype == th.float32 for p in model.policy.parameters())

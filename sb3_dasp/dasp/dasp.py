@@ -63,8 +63,10 @@ class DASP(SAC):
         ``Q(s, a) - lambda * R(s_hat, a)`` (0: off, the paper's method)
     :param normalize_observations: normalise observations of actor and critics with the dataset's mean and std
         (saved with the model, applied to raw env observations at prediction)
-    :param precision: ``"fp32"``, ``"bf16"`` (bf16 matmuls; fp32 weights, optimiser state, output layers,
-        targets and losses) or ``"auto"`` (bf16 where it is fast: AMX CPUs and bf16 GPUs)
+    :param precision: ``"auto"`` (bf16 where it is fast: AMX CPUs and bf16 GPUs; fp32 elsewhere), ``"fp32"`` or
+        ``"bf16"`` (bf16 matmuls; fp32 weights, optimiser state, output layers, targets and losses). bf16 learns
+        as fp32 does on the same data and seeds (``benchmarks/RESULTS.md``); pass ``"fp32"`` for results that do
+        not depend on the hardware
     :param download: download a dataset id that is not stored locally from Minari's remote
     :param stats_window_size: window size of the rollout logging
     :param tensorboard_log: log location for tensorboard (None: no logging)
@@ -99,7 +101,7 @@ class DASP(SAC):
         dasp_finetune: bool = False,
         dasp_critic_lambda: float = 0.0,
         normalize_observations: bool = False,
-        precision: str = "fp32",
+        precision: str = "auto",
         download: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
