@@ -26,6 +26,7 @@ import torch as th
 from stable_baselines3 import SAC
 
 from sb3_dasp import DASP
+from sb3_dasp.common import PRECISIONS
 from sb3_dasp.dasp.density import FORWARD_MODELS
 from sb3_dasp.datasets.build import collect
 
@@ -59,6 +60,9 @@ def main() -> None:
     parser.add_argument(
         "--forward-model", choices=FORWARD_MODELS, default="latent", help="the DASP model's forward model"
     )
+    parser.add_argument(
+        "--precision", choices=PRECISIONS, default="fp32", help="precision of the DASP model's pretraining"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(Path(__file__).with_name("validity.json")))
     args = parser.parse_args()
@@ -76,6 +80,7 @@ def main() -> None:
         dataset=dataset,
         dasp_pretrain_steps=args.pretrain_steps,
         policy_kwargs=dict(dasp_z_dim=args.z_dim, dasp_forward_model=args.forward_model),
+        precision=args.precision,
         seed=args.seed,
     )
     model.pretrain_dasp(progress_bar=True)
