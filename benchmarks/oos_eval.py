@@ -15,7 +15,6 @@ which needs the ``anchors`` extra) and evaluated with ``sb3_dasp.oos.evaluate_oo
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any
 import minari
 import torch as th
 
-from benchmarks.run import RESULT_FILE, machine_description, oos_table, write_oos_csv
+from benchmarks.run import finished_cells, machine_description, oos_table, write_oos_csv
 from sb3_dasp import DASP
 from sb3_dasp.oos import evaluate_oos
 
@@ -48,14 +47,12 @@ def main(argv: list[str] | None = None) -> str:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     out = Path(args.out)
-    paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
-    if not paths:
-        raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
-    results = [json.loads(path.read_text()) for path in paths]
+    cells = finished_cells(out)
+    results = [result for _, result in cells]
     datasets = {dataset_id: minari.load_dataset(dataset_id) for dataset_id in {r["dataset"] for r in results}}
-    for path, result in zip(paths, results, strict=True):
+    for folder, result in cells:
         result["oos"] = evaluate_oos(
-            load_final_model(path.parent),
+            load_final_model(folder),
             result["env_id"],
             n_eval_episodes=args.episodes,
             dataset=datasets[result["dataset"]],

@@ -15,7 +15,6 @@ the last normalised score, the min-over-critics Q, its bias ``Q - G`` and its co
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
@@ -26,7 +25,7 @@ import minari
 import numpy as np
 import torch as th
 
-from benchmarks.run import RESULT_FILE, machine_description
+from benchmarks.run import finished_cells, machine_description, mean_std
 from sb3_dasp import DASP
 
 
@@ -84,13 +83,9 @@ def main(argv: list[str] | None = None) -> str:
     th.set_num_threads(1)
     cells = []
     for grid in map(Path, args.grids):
-        paths = sorted(grid.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
-        if not paths:
-            raise SystemExit(f"No finished cells under {grid}/cells: run benchmarks/run.py with --out {grid} first")
-        for path in paths:
-            result = json.loads(path.read_text())
-            if (path.parent / "last_model.zip").exists() and (args.configs is None or result["config"] in args.configs):
-                cells.append((grid, path.parent, result))
+        for folder, result in finished_cells(grid):
+            if (folder / "last_model.zip").exists() and (args.configs is None or result["config"] in args.configs):
+                cells.append((grid, folder, result))
     if not cells:
         raise SystemExit(f"No DASP / SAC-N cells with configs {args.configs} in {args.grids}")
 
@@ -108,9 +103,6 @@ def main(argv: list[str] | None = None) -> str:
         rows[str(grid), result["settings"]["precision"], result["config"]].append(fit)
         print(f"{folder}: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.items()), flush=True)
 
-    def mean_std(values: list[float], digits: int) -> str:
-        return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
-
     lines = [
         "Command: `python -m benchmarks.q_quality " + shlex.join(sys.argv[1:] if argv is None else argv) + "`",
         "",
@@ -123,9 +115,9 @@ def main(argv: list[str] | None = None) -> str:
     for (grid, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
         lines.append(
-            f"| {grid} | {precision} | {config} | {len(fits)} | {mean_std(column['score'], 1)} | "
-            f"{mean_std(column['q'], 1)} | {mean_std(column['return'], 1)} | {mean_std(column['bias'], 1)} | "
-            f"{mean_std(column['corr'], 2)} |"
+            f"| {grid} | {precision} | {config} | {len(fits)} | {mean_std(column['score'])} | "
+            f"{mean_std(column['q'])} | {mean_std(column['return'])} | {mean_std(column['bias'])} | "
+            f"{mean_std(column['corr'], digits=2)} |"
         )
     report = "\n".join(lines) + "\n"
     out = Path(args.out) if args.out else Path(args.grids[0]) / "q_quality.md"

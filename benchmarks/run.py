@@ -383,8 +383,23 @@ def write_oos_csv(results: Sequence[dict[str, Any]], path: Path) -> None:
                 writer.writerow([result["dataset"], result["config"], result["seed"], *(row[k] for k in keys)])
 
 
-def _mean_std(values: Sequence[float]) -> str:
-    return f"{np.mean(values):.1f} ± {np.std(values):.1f}" if values else "-"
+def mean_std(values: Sequence[float], digits: int = 1) -> str:
+    """``mean ± std`` of ``values`` with ``digits`` decimals, or ``-`` when there are none."""
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if values else "-"
+
+
+def finished_cells(out: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """
+    The finished cells under a grid's ``--out`` folder, whatever grid wrote them.
+
+    :param out: The grid's ``--out`` folder.
+    :return: ``(cell folder, result)`` of each finished cell, sorted by folder.
+    :raises SystemExit: when there is none.
+    """
+    paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
+    if not paths:
+        raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
+    return [(path.parent, json.loads(path.read_text())) for path in paths]
 
 
 def _groups(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
@@ -410,7 +425,7 @@ def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
         last = [r["evaluations"][-1]["normalized_score"] for r in group]
         best = [max(e["normalized_score"] for e in r["evaluations"]) for r in group]
         speed = np.mean([r["steps_per_second"] for r in group])
-        lines.append(f"| {dataset} | {config} | {len(group)} | {_mean_std(last)} | {_mean_std(best)} | {speed:.1f} |")
+        lines.append(f"| {dataset} | {config} | {len(group)} | {mean_std(last)} | {mean_std(best)} | {speed:.1f} |")
     oos = oos_table(results)
     return "\n".join(lines) + "\n" + (f"\n{oos}" if oos else "")
 
@@ -444,10 +459,10 @@ def oos_table(results: Sequence[dict[str, Any]]) -> str:
         for mode, level in conditions:
             rows = [row for r in group for row in r["oos"] if row["mode"] == mode and row["level"] == level]
             decreases = [row["decrease"] for row in rows if row["perturbed_fraction"] > 0]
-            cells.append(f"{_mean_std(decreases)} ({len(decreases)})" if decreases else "-")
+            cells.append(f"{mean_std(decreases)} ({len(decreases)})" if decreases else "-")
         perturbed = np.mean([row["perturbed_fraction"] for r in group for row in r["oos"][1:]])
         lines.append(
-            f"| {dataset} | {config} | {len(group)} | {_mean_std(clean)} | {' | '.join(cells)} | {perturbed:.2f} |"
+            f"| {dataset} | {config} | {len(group)} | {mean_std(clean)} | {' | '.join(cells)} | {perturbed:.2f} |"
         )
     return "\n".join(lines) + "\n"
 
