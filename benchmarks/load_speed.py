@@ -1,28 +1,35 @@
 """Time to fill the offline replay buffer from a Minari dataset, and its memory against the raw transitions.
 
-    MINARI_DATASETS_PATH=/work/data/minari python benchmarks/load_speed.py local/hopper/medium-v0
+    MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.load_speed local/hopper/medium-v0
+    python -m benchmarks.load_speed --synthetic 1000000 --episode-length 22 --compare-minari
 
-The raw size is that of the float32 transitions (s, a, r, s', done); the ratio is the buffer's arrays over it.
+``--synthetic N`` first writes N random Hopper-sized transitions (float64 observations, as Hopper-v5 stores them)
+with Minari's writer into a temporary directory, in episodes of ``--episode-length`` steps: 22 is the mean length
+of a random Hopper policy's episodes, 1000 that of a good policy. ``--compare-minari`` also times Minari's own
+episode reader (``iterate_episodes``) over the same dataset, which is how the buffer used to be filled. The raw size
+is that of the float32 transitions (s, a, r, s', done); the ratio is the buffer's arrays over it. The figures are
+printed and appended to ``--out`` (JSON lines).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import tempfile
 import time
+from pathlib import Path
 
 import minari
 import numpy as np
 
+from benchmarks.throughput import hopper_sized_dataset
 from sb3_dasp.buffers import OfflineReplayBuffer
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="id of a locally stored Minari dataset")
-    args = parser.parse_args()
-    dataset = minari.load_dataset(args.dataset)
+def measure(dataset: minari.MinariDataset, compare_minari: bool) -> dict:
+    """Seconds to fill the buffer (and, optionally, for Minari's reader to go through the episodes), and memory."""
     start = time.perf_counter()
     buffer = OfflineReplayBuffer.from_dataset(dataset)
     seconds = time.perf_counter() - start
@@ -32,15 +39,51 @@ def main() -> None:
     arrays = (buffer.observations, buffer.next_observations, buffer.actions, buffer.rewards, buffer.dones)
     held = sum(a.nbytes for a in arrays) + buffer.timeouts.nbytes
     result = {
-        "command": f"python benchmarks/load_speed.py {args.dataset}",
-        "dataset": args.dataset,
         "transitions": n,
         "episodes": dataset.total_episodes,
         "seconds": round(seconds, 2),
         "memory_ratio": round(held / raw, 3),
-        "machine": f"{platform.machine()} {platform.node()}",
     }
+    if compare_minari:
+        start = time.perf_counter()
+        for _ in dataset.iterate_episodes():
+            pass
+        result["minari_iterate_episodes_seconds"] = round(time.perf_counter() - start, 2)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", nargs="?", help="id of a locally stored Minari dataset (or use --synthetic)")
+    parser.add_argument("--synthetic", type=int, default=0, help="write this many random transitions first")
+    parser.add_argument("--episode-length", type=int, default=22, help="episode length of --synthetic")
+    parser.add_argument("--compare-minari", action="store_true", help="also time Minari's iterate_episodes")
+    parser.add_argument("--out", default=str(Path(__file__).with_name("load_speed.jsonl")))
+    args = parser.parse_args()
+    if (args.dataset is None) == (args.synthetic == 0):
+        parser.error("give either a dataset id or --synthetic N")
+    if args.synthetic and not 1 <= args.episode_length <= args.synthetic:
+        parser.error(f"--episode-length {args.episode_length} must be between 1 and --synthetic {args.synthetic}")
+
+    result: dict = {
+        "command": "python -m benchmarks.load_speed "
+        + (args.dataset or f"--synthetic {args.synthetic} --episode-length {args.episode_length}")
+        + (" --compare-minari" if args.compare_minari else ""),
+        "dataset": args.dataset or f"synthetic, episodes of {args.episode_length} steps",
+    }
+    with tempfile.TemporaryDirectory() as root:
+        if args.synthetic:
+            os.environ["MINARI_DATASETS_PATH"] = root
+            start = time.perf_counter()
+            dataset = hopper_sized_dataset(args.synthetic, episode_length=args.episode_length)
+            result["write_seconds"] = round(time.perf_counter() - start, 1)
+        else:
+            dataset = minari.load_dataset(args.dataset)
+        result.update(measure(dataset, args.compare_minari))
+    result["machine"] = f"{platform.machine()} {platform.node()} cpus={os.cpu_count()}"
     print(json.dumps(result))
+    with open(args.out, "a") as out:
+        out.write(json.dumps(result) + "\n")
 
 
 if __name__ == "__main__":

@@ -34,25 +34,28 @@ from sb3_dasp.common import cpu_has_amx, resolve_precision
 OBS_DIM, ACT_DIM = 11, 3
 
 
-def hopper_sized_dataset(n_transitions: int, seed: int = 0) -> minari.MinariDataset:
-    """A Minari dataset of random Hopper-sized transitions in episodes of 1000 steps (no env stepping)."""
+def hopper_sized_dataset(
+    n_transitions: int, seed: int = 0, episode_length: int = 1000, dataset_id: str = "bench/hopper/random-v0"
+) -> minari.MinariDataset:
+    """A Minari dataset of random Hopper-sized transitions in episodes of ``episode_length`` steps (no env
+    stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``."""
     from minari.data_collector import EpisodeBuffer
 
     rng = np.random.default_rng(seed)
     episodes = []
-    for i in range(n_transitions // 1000):
+    for i in range(n_transitions // episode_length):
         episodes.append(
             EpisodeBuffer(
                 id=i,
-                observations=rng.standard_normal((1001, OBS_DIM)).astype(np.float32),
-                actions=rng.uniform(-1, 1, (1000, ACT_DIM)).astype(np.float32),
-                rewards=rng.standard_normal(1000),
-                terminations=np.zeros(1000, dtype=bool),
-                truncations=np.r_[np.zeros(999, dtype=bool), True],
+                observations=rng.standard_normal((episode_length + 1, OBS_DIM)),
+                actions=rng.uniform(-1, 1, (episode_length, ACT_DIM)).astype(np.float32),
+                rewards=rng.standard_normal(episode_length),
+                terminations=np.zeros(episode_length, dtype=bool),
+                truncations=np.r_[np.zeros(episode_length - 1, dtype=bool), True],
             )
         )
     return minari.create_dataset_from_buffers(
-        "bench/hopper/random-v0", episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
+        dataset_id, episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
     )
 
 

@@ -2,17 +2,56 @@
 
 from __future__ import annotations
 
+import pathlib
+from collections.abc import Iterator
+
+import h5py
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3.common.buffers import ReplayBuffer
 
+#: The episode fields the buffer is built from.
+FIELDS = ("observations", "actions", "rewards", "terminations")
+#: The file in which Minari's HDF5 format stores every episode, as groups ``episode_{id}`` with one dataset per field.
+HDF5_FILE = "main_data.hdf5"
+
 
 def _float32_box(space: spaces.Space) -> spaces.Box:
     """The float32 version of a Box space, so that the buffer stores float32 whatever the dataset's dtype."""
     assert isinstance(space, spaces.Box)
     return spaces.Box(low=space.low.astype(np.float32), high=space.high.astype(np.float32), dtype=np.float32)
+
+
+def _read_hdf5(group: h5py.h5g.GroupID, name: str) -> np.ndarray:
+    """One dataset of an episode group, read with h5py's low-level API (a few times faster than ``group[name][()]``)."""
+    data = h5py.h5d.open(group, name.encode())
+    values = np.empty(data.shape, dtype=data.dtype)
+    data.read(h5py.h5s.ALL, h5py.h5s.ALL, values)
+    return values
+
+
+def _episode_fields(dataset: MinariDataset) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """The :data:`FIELDS` of each episode of the dataset, in its episode order, as (episode id, {field: values}).
+
+    Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, about 2 ms an
+    episode, which makes a dataset of many short episodes (random data: 45k episodes per 1M steps) slow to load.
+    A dataset in Minari's HDF5 format with vector observations is therefore read straight from its file, four
+    datasets per episode (about 0.2 ms); other formats and spaces (arrow, images) go through ``iterate_episodes``.
+    """
+    storage = dataset.storage
+    path = pathlib.Path(storage.data_path) / HDF5_FILE
+    observation_space = dataset.observation_space
+    flat = isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1
+    if storage.metadata.get("data_format") != "hdf5" or not flat or not path.is_file():
+        for episode in dataset.iterate_episodes():
+            yield episode.id, {name: getattr(episode, name) for name in FIELDS}
+        return
+    with h5py.File(path, "r") as file:
+        for episode_id in dataset.episode_indices:
+            group = h5py.h5g.open(file.id, f"episode_{episode_id}".encode())
+            yield int(episode_id), {name: _read_hdf5(group, name) for name in FIELDS}
 
 
 class OfflineReplayBuffer(ReplayBuffer):
@@ -47,7 +86,7 @@ class OfflineReplayBuffer(ReplayBuffer):
 
     @classmethod
     def from_dataset(cls, dataset: MinariDataset, device: th.device | str = "auto") -> OfflineReplayBuffer:
-        """Build the buffer from every episode of a Minari dataset.
+        """Build the buffer from every episode of a Minari dataset, in the dataset's episode order.
 
         :param dataset: the dataset
         :param device: PyTorch device of the sampled tensors
@@ -60,29 +99,36 @@ class OfflineReplayBuffer(ReplayBuffer):
                 f"Dataset {dataset.id!r} holds no transition ({dataset.total_episodes} episodes): collect data first."
             )
         buffer = cls(n_transitions, dataset.observation_space, dataset.action_space, device=device)
-        pos = 0
-        for episode in dataset.iterate_episodes():
-            n = len(episode)
-            fields = {
-                "observations": episode.observations,
-                "actions": episode.actions,
-                "rewards": episode.rewards,
-            }
-            for name, values in fields.items():
-                if not np.all(np.isfinite(values)):
-                    raise ValueError(
-                        f"Dataset {dataset.id!r} has NaN or inf in field {name!r} of episode {episode.id}: "
-                        "clean or drop that episode before training."
-                    )
+        starts, episode_ids, pos = [], [], 0
+        for episode_id, fields in _episode_fields(dataset):
+            n = len(fields["rewards"])
             end = pos + n
-            buffer.observations[pos:end, 0] = episode.observations[:-1]
-            buffer.next_observations[pos:end, 0] = episode.observations[1:]
-            buffer.actions[pos:end, 0] = np.reshape(episode.actions, (n, -1))
-            buffer.rewards[pos:end, 0] = episode.rewards
-            buffer.dones[pos:end, 0] = episode.terminations
+            if end > n_transitions:  # more steps than the dataset reports: counted, not stored
+                pos = end
+                continue
+            buffer.observations[pos:end, 0] = fields["observations"][:-1]
+            buffer.next_observations[pos:end, 0] = fields["observations"][1:]
+            buffer.actions[pos:end, 0] = np.reshape(fields["actions"], (n, -1))
+            buffer.rewards[pos:end, 0] = fields["rewards"]
+            buffer.dones[pos:end, 0] = fields["terminations"]
+            starts.append(pos)
+            episode_ids.append(episode_id)
             pos = end
         if pos != n_transitions:
             raise ValueError(f"Dataset {dataset.id!r} reports {n_transitions} steps but its episodes hold {pos}.")
+        for name, values in (
+            ("observations", buffer.observations),
+            ("observations", buffer.next_observations),
+            ("actions", buffer.actions),
+            ("rewards", buffer.rewards),
+        ):
+            bad = ~np.isfinite(values.reshape(n_transitions, -1)).all(axis=1)
+            if bad.any():
+                episode_id = episode_ids[np.searchsorted(starts, np.argmax(bad), side="right") - 1]
+                raise ValueError(
+                    f"Dataset {dataset.id!r} has NaN or inf in field {name!r} of episode {episode_id} (as float32): "
+                    "clean or drop that episode before training."
+                )
         buffer.full = True
         buffer.pos = 0
         return buffer

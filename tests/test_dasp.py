@@ -56,6 +56,21 @@ def test_buffer_holds_transitions_as_float32(hopper_dataset):
     assert samples.observations.shape == (16, 11) and samples.observations.dtype == th.float32
 
 
+def buffer_arrays(buffer: OfflineReplayBuffer) -> list[np.ndarray]:
+    return [buffer.observations, buffer.next_observations, buffer.actions, buffer.rewards, buffer.dones]
+
+
+def test_buffer_reads_the_hdf5_file_as_minari_does(hopper_dataset, monkeypatch):
+    every_other = hopper_dataset.filter_episodes(lambda episode: episode.id % 2 == 1)  # a subset of episode ids
+    fast = [OfflineReplayBuffer.from_dataset(d) for d in (hopper_dataset, every_other)]
+    monkeypatch.setattr("sb3_dasp.buffers.HDF5_FILE", "absent.hdf5")  # no such file: Minari's episode reader
+    for dataset, buffer in zip((hopper_dataset, every_other), fast, strict=True):
+        minaris = buffer_arrays(OfflineReplayBuffer.from_dataset(dataset))
+        for ours, theirs in zip(buffer_arrays(buffer), minaris, strict=True):
+            np.testing.assert_array_equal(ours, theirs)
+    assert 0 < fast[1].size() < fast[0].size()
+
+
 def test_dones_come_from_terminations_only():
     episodes = [
         EpisodeBuffer(
@@ -272,7 +287,7 @@ def test_nan_or_inf_rejected(field):
     values[field][1] = np.inf if field == "rewards" else np.nan
     episode = EpisodeBuffer(terminations=np.array([False, False, True]), truncations=np.zeros(3, bool), **values)
     dataset = minari.create_dataset_from_buffers("test/chain/nan-v0", [episode], env=gym.make("ToyChain-v0").spec)
-    with pytest.raises(ValueError, match=f"NaN or inf in field '{field}'"):
+    with pytest.raises(ValueError, match=f"NaN or inf in field {field!r} of episode 0"):
         DASP("MlpPolicy", dataset=dataset)
 
 

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
+import sys
 from pathlib import Path
 
 import minari
 import numpy as np
 import pytest
 
-from benchmarks import oos_eval, q_quality, run
+from benchmarks import load_speed, oos_eval, q_quality, run
 from tests.conftest import collect
 
 HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
@@ -165,3 +167,17 @@ def test_ray_local(hopper_ids, tmp_path):
     text = run.main([*argv, *TINY, "--out", str(out)])
     assert len(_results(out)) == 1
     assert "| test/hopper/random-v0 | sac-n | 1 |" in text
+
+
+def test_load_speed_synthetic(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "data"))  # main() points it at its own temp dir
+    out = tmp_path / "load.jsonl"
+    argv = ["load_speed", "--synthetic", "200", "--episode-length", "20", "--compare-minari", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    load_speed.main()
+    (result,) = [json.loads(line) for line in out.read_text().splitlines()]
+    assert result["transitions"] == 200 and result["episodes"] == 10
+    assert result["memory_ratio"] < 1.3 and result["minari_iterate_episodes_seconds"] >= 0
+    monkeypatch.setattr(sys, "argv", ["load_speed", "--synthetic", "10", "--episode-length", "20"])
+    with pytest.raises(SystemExit):
+        load_speed.main()
