@@ -14,6 +14,7 @@ from minari.data_collector import EpisodeBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.sac.policies import Actor
 
 from sb3_dasp import DASP
 from sb3_dasp.buffers import OfflineReplayBuffer
@@ -114,18 +115,31 @@ def test_critic_ensemble_is_one_batched_module(hopper_dataset):
     assert [m.out_features for m in model.actor.latent_pi if isinstance(m, th.nn.Linear)] == [256, 256]
 
 
+def test_actor_samples_as_sb3_squashed_gaussian(hopper_dataset):
+    model = DASP("MlpPolicy", dataset=hopper_dataset, **SMALL)
+    obs = model.replay_buffer.sample(64).observations
+    results = []
+    for sample in (model.actor.action_log_prob, lambda o: Actor.action_log_prob(model.actor, o)):  # ours, SB3's
+        th.manual_seed(3)
+        model.actor.zero_grad()
+        actions, log_prob = sample(obs)
+        (actions.sum() + log_prob.sum()).backward()
+        results.append([actions, log_prob, *(p.grad for p in model.actor.parameters())])
+    for ours, sb3s in zip(*results, strict=True):
+        th.testing.assert_close(ours, sb3s, rtol=1e-4, atol=1e-4)
+    assert results[0][0].abs().max() <= 1
+
+
 def test_target_uses_min_over_critics(hopper_dataset):
     model = DASP("MlpPolicy", dataset=hopper_dataset, dasp_alpha=0.0, **SMALL)
     data = model.replay_buffer.sample(8)
     with th.no_grad():  # make the members disagree
         model.critic_target.out.bias[1] += 5.0
     ent_coef = th.tensor(0.3)
-    th.manual_seed(1)
-    target = model._target_q(data, ent_coef)
-    th.manual_seed(1)
     with th.no_grad():
         next_actions, log_prob = model.actor.action_log_prob(data.next_observations)
         q = model.critic_target(data.next_observations, next_actions)
+    target = model._target_q(data, next_actions, log_prob, ent_coef)
     expected = data.rewards[:, 0] + model.gamma * (1 - data.dones[:, 0]) * (q.min(0).values - 0.3 * log_prob)
     th.testing.assert_close(target, expected)
     assert not th.allclose(target, data.rewards[:, 0] + model.gamma * (1 - data.dones[:, 0]) * (q[1] - 0.3 * log_prob))

@@ -368,11 +368,12 @@ class DASP(SAC):
             noisy_obs = obs + self.state_noise * th.randn_like(obs)
             # each phase runs its forward pass in its own autocast region and its update outside it
             with autocast(self._precision, self.device):
-                # one actor pass for the dataset states and, with DASP, the perturbed states s_hat
-                actions_all, log_prob_all = self.actor.action_log_prob(
-                    th.cat([obs, noisy_obs]) if self.dasp_alpha > 0 else obs
-                )
+                # one actor pass for the dataset states, the next states of the TD target and, with DASP, the
+                # perturbed states s_hat (all with the actor of this step, before its update)
+                states = [obs, data.next_observations] + ([noisy_obs] if self.dasp_alpha > 0 else [])
+                actions_all, log_prob_all = self.actor.action_log_prob(th.cat(states))
             actions_pi, log_prob = actions_all[:n], log_prob_all[:n]
+            next_actions, next_log_prob = actions_all[n : 2 * n].detach(), log_prob_all[n : 2 * n].detach()
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 ent_coef = th.exp(self.log_ent_coef.detach())
                 ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
@@ -385,7 +386,7 @@ class DASP(SAC):
 
             # critics: every member toward the pessimistic (min over members) soft target
             with autocast(self._precision, self.device):
-                target_q = self._target_q(data, ent_coef)
+                target_q = self._target_q(data, next_actions, next_log_prob, ent_coef)
                 current_q = self.critic(obs, data.actions)
                 critic_loss = 0.5 * ((current_q - target_q) ** 2).mean(dim=1).sum()
                 if self.dasp_critic_lambda > 0:  # the authors' variant: Q(s_hat, a) toward Q(s, a) - lambda R
@@ -404,7 +405,7 @@ class DASP(SAC):
                 actor_loss = (ent_coef * log_prob - q_pi).mean()
                 if self.dasp_alpha > 0:
                     with frozen(dasp_model):
-                        score = dasp_model.score(noisy_obs, actions_all[n:])
+                        score = dasp_model.score(noisy_obs, actions_all[2 * n :])
                     actor_loss = actor_loss - self.dasp_alpha * score.mean()
             if self.dasp_alpha > 0:
                 score = score.detach()
@@ -431,14 +432,17 @@ class DASP(SAC):
             )
 
     @th.no_grad()
-    def _target_q(self, data: ReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
-        """Soft TD target ``r + gamma (1 - done) (min_i Q'_i(s', a') - ent_coef log pi(a'|s'))``, a' ~ pi(s').
+    def _target_q(
+        self, data: ReplayBufferSamples, next_actions: th.Tensor, next_log_prob: th.Tensor, ent_coef: th.Tensor
+    ) -> th.Tensor:
+        """Soft TD target ``r + gamma (1 - done) (min_i Q'_i(s', a') - ent_coef log pi(a'|s'))``.
 
         :param data: a batch of transitions (``done`` is set by terminations only)
+        :param next_actions: actions a' ~ pi(s') at the batch's next states
+        :param next_log_prob: their log-probability
         :param ent_coef: the entropy coefficient
         :return: the target of every critic, shape (batch,)
         """
-        next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
         next_q = self.critic_target(data.next_observations, next_actions).min(dim=0).values
         return data.rewards.squeeze(-1) + (1 - data.dones.squeeze(-1)) * self.gamma * (
             next_q - ent_coef * next_log_prob

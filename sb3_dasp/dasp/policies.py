@@ -17,7 +17,7 @@ from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from sb3_dasp.common import fp32_output
-from sb3_dasp.dasp.density import DASPModel
+from sb3_dasp.dasp.density import HALF_LOG_2PI, DASPModel
 
 
 class NormalizedFlattenExtractor(FlattenExtractor):
@@ -39,7 +39,8 @@ class NormalizedFlattenExtractor(FlattenExtractor):
 
 
 class DASPActor(Actor):
-    """SB3's SAC actor whose output heads run in float32 under mixed precision."""
+    """SB3's SAC actor whose output heads run in float32 under mixed precision, and whose training-time sampling
+    computes SB3's squashed Gaussian directly."""
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         if self.use_sde:
@@ -47,6 +48,27 @@ class DASPActor(Actor):
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
         log_std = th.clamp(fp32_output(self.log_std, latent_pi), -20, 2)  # SB3's LOG_STD_MIN, LOG_STD_MAX
         return fp32_output(self.mu, latent_pi), log_std, {}
+
+    def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """Reparametrised actions ``tanh(mean + std * noise)`` and their log-probability, as SB3's
+        ``SquashedDiagGaussianDistribution`` gives them (same noise draw, same tanh correction and epsilon).
+
+        SB3 goes through a validated ``torch.distributions.Normal`` and recovers the noise as
+        ``(u - mean) / std`` for the log-density; here the noise enters it directly. That is the same value up to
+        rounding, in fewer operators and without the distribution's argument checks.
+
+        :param obs: observations
+        :return: actions in [-1, 1] and their log-probability, shape (batch,)
+        """
+        if self.use_sde:
+            return super().action_log_prob(obs)
+        mean, log_std, _ = self.get_action_dist_params(obs)
+        noise = th.randn_like(mean)
+        actions = th.tanh(mean + th.exp(log_std) * noise)
+        log_prob = (
+            -0.5 * noise.square() - log_std - HALF_LOG_2PI - th.log(1 - actions.square() + self.action_dist.epsilon)
+        )
+        return actions, log_prob.sum(dim=-1)
 
 
 class _Float32EnsembleHead(th.autograd.Function):
