@@ -38,7 +38,7 @@ def _episode_fields(dataset: MinariDataset) -> Iterator[tuple[int, dict[str, np.
     Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, about 2 ms an
     episode, which makes a dataset of many short episodes (random data: 45k episodes per 1M steps) slow to load.
     A dataset in Minari's HDF5 format with vector observations is therefore read straight from its file, four
-    datasets per episode (about 0.2 ms); other formats and spaces (arrow, images) go through ``iterate_episodes``.
+    datasets per episode (about 0.3 ms); other formats and spaces (arrow, images) go through ``iterate_episodes``.
     """
     storage = dataset.storage
     path = pathlib.Path(storage.data_path) / HDF5_FILE

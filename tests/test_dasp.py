@@ -72,6 +72,13 @@ def test_buffer_reads_the_hdf5_file_as_minari_does(hopper_dataset, monkeypatch):
     assert 0 < fast[1].size() < fast[0].size()
 
 
+@pytest.mark.parametrize("reported", [499, 501])
+def test_step_count_must_match_the_episodes(chain_dataset, reported):
+    chain_dataset._total_steps = reported  # metadata that disagrees with the stored episodes (500 steps)
+    with pytest.raises(ValueError, match=f"reports {reported} steps but its episodes hold 500"):
+        OfflineReplayBuffer.from_dataset(chain_dataset)
+
+
 def test_dones_come_from_terminations_only():
     episodes = [
         EpisodeBuffer(
