@@ -169,15 +169,17 @@ def test_ray_local(hopper_ids, tmp_path):
     assert "| test/hopper/random-v0 | sac-n | 1 |" in text
 
 
-def test_load_speed_synthetic(tmp_path, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "data"))  # main() points it at its own temp dir
+def test_load_speed(hopper_ids, tmp_path, monkeypatch):
     out = tmp_path / "load.jsonl"
+    monkeypatch.setattr(sys, "argv", ["load_speed", hopper_ids[0], "--out", str(out)])
+    load_speed.main()  # a stored dataset
     argv = ["load_speed", "--synthetic", "200", "--episode-length", "20", "--compare-minari", "--out", str(out)]
     monkeypatch.setattr(sys, "argv", argv)
-    load_speed.main()
-    (result,) = [json.loads(line) for line in out.read_text().splitlines()]
-    assert result["transitions"] == 200 and result["episodes"] == 10
-    assert result["memory_ratio"] < 1.3 and result["minari_iterate_episodes_seconds"] >= 0
+    load_speed.main()  # written first, into a temporary MINARI_DATASETS_PATH
+    stored, synthetic = [json.loads(line) for line in out.read_text().splitlines()]
+    assert stored["dataset"] == hopper_ids[0] and "minari_iterate_episodes_seconds" not in stored
+    assert synthetic["transitions"] == 200 and synthetic["episodes"] == 10
+    assert synthetic["memory_ratio"] < 1.3 and synthetic["minari_iterate_episodes_seconds"] >= 0
     monkeypatch.setattr(sys, "argv", ["load_speed", "--synthetic", "10", "--episode-length", "20"])
     with pytest.raises(SystemExit):
         load_speed.main()
