@@ -35,7 +35,7 @@ def _read_hdf5(group: h5py.h5g.GroupID, name: str) -> np.ndarray:
 def _episode_fields(dataset: MinariDataset) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """The :data:`FIELDS` of each episode of the dataset, in its episode order, as (episode id, {field: values}).
 
-    Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, about 2 ms an
+    Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, 1-2 ms an
     episode, which makes a dataset of many short episodes (random data: 45k episodes per 1M steps) slow to load.
     A dataset in Minari's HDF5 format with vector observations is therefore read straight from its file, four
     datasets per episode (about 0.3 ms); other formats and spaces (arrow, images) go through ``iterate_episodes``.
