@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from pathlib import Path
 import minari
 import numpy as np
 
+from benchmarks.run import machine_description
 from benchmarks.throughput import hopper_sized_dataset
 from sb3_dasp.buffers import OfflineReplayBuffer
 
@@ -80,7 +80,7 @@ def main() -> None:
         else:
             dataset = minari.load_dataset(args.dataset)
         result.update(measure(dataset, args.compare_minari))
-    result["machine"] = f"{platform.machine()} {platform.node()} cpus={os.cpu_count()}"
+    result["machine"] = machine_description()
     print(json.dumps(result))
     with open(args.out, "a") as out:
         out.write(json.dumps(result) + "\n")

@@ -34,9 +34,7 @@ from sb3_dasp.common import cpu_has_amx, resolve_precision
 OBS_DIM, ACT_DIM = 11, 3
 
 
-def hopper_sized_dataset(
-    n_transitions: int, seed: int = 0, episode_length: int = 1000, dataset_id: str = "bench/hopper/random-v0"
-) -> minari.MinariDataset:
+def hopper_sized_dataset(n_transitions: int, seed: int = 0, episode_length: int = 1000) -> minari.MinariDataset:
     """A Minari dataset of random Hopper-sized transitions in episodes of ``episode_length`` steps (no env
     stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``."""
     from minari.data_collector import EpisodeBuffer
@@ -55,7 +53,7 @@ def hopper_sized_dataset(
             )
         )
     return minari.create_dataset_from_buffers(
-        dataset_id, episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
+        "bench/hopper/random-v0", episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
     )
 
 
