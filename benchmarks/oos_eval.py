@@ -23,7 +23,7 @@ from typing import Any
 import minari
 import torch as th
 
-from benchmarks.run import finished_cells, machine_description, oos_table, write_oos_csv
+from benchmarks.run import finished_cells, machine_description, oos_table, refuse_overwrite, write_oos_csv
 from sb3_dasp import DASP
 from sb3_dasp.oos import evaluate_oos
 
@@ -44,9 +44,12 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("out", help="the grid's --out folder")
     parser.add_argument("--start-step", type=int, required=True, help="agent steps before the perturbation")
     parser.add_argument("--episodes", type=int, default=5, help="episodes per condition")
+    parser.add_argument("--overwrite", action="store_true", help="replace the reports of an earlier run")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     out = Path(args.out)
+    stem = out / f"oos-step{args.start_step}"
+    refuse_overwrite(stem.with_suffix(".csv"), stem.with_suffix(".md"), overwrite=args.overwrite)
     cells = finished_cells(out)
     results = [result for _, result in cells]
     datasets = {dataset_id: minari.load_dataset(dataset_id) for dataset_id in {r["dataset"] for r in results}}
@@ -61,7 +64,6 @@ def main(argv: list[str] | None = None) -> str:
         )
         print(f"{result['dataset']} {result['config']} seed {result['seed']}: done", flush=True)
 
-    stem = out / f"oos-step{args.start_step}"
     write_oos_csv(results, stem.with_suffix(".csv"))
     command = "python -m benchmarks.oos_eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     text = (

@@ -25,7 +25,7 @@ import minari
 import numpy as np
 import torch as th
 
-from benchmarks.run import finished_cells, machine_description, mean_std
+from benchmarks.run import finished_cells, machine_description, mean_std, refuse_overwrite
 from sb3_dasp import DASP
 
 
@@ -77,9 +77,12 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--states", type=int, default=5000, help="dataset transitions per model")
     parser.add_argument("--seed", type=int, default=0, help="seed of the transitions' draw")
     parser.add_argument("--out", default=None, help="markdown output (default: <first grid>/q_quality.md)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
     if args.states < 2:
         parser.error(f"--states {args.states}: need at least 2 transitions for a correlation")
+    out = Path(args.out) if args.out else Path(args.grids[0]) / "q_quality.md"
+    refuse_overwrite(out, overwrite=args.overwrite)
     th.set_num_threads(1)
     cells = []
     for grid in map(Path, args.grids):
@@ -120,7 +123,6 @@ def main(argv: list[str] | None = None) -> str:
             f"{mean_std(column['corr'], digits=2)} |"
         )
     report = "\n".join(lines) + "\n"
-    out = Path(args.out) if args.out else Path(args.grids[0]) / "q_quality.md"
     out.write_text(report)
     print(report)
     return report

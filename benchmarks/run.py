@@ -388,6 +388,18 @@ def mean_std(values: Sequence[float], digits: int = 1) -> str:
     return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if values else "-"
 
 
+def refuse_overwrite(*paths: Path, overwrite: bool = False) -> None:
+    """Stop before any work when a report would replace an earlier run's: results files keep what a run printed.
+
+    :param paths: the files the command is about to write
+    :param overwrite: replace them anyway (the command's ``--overwrite``)
+    :raises SystemExit: naming the files that exist, unless ``overwrite``
+    """
+    existing = [str(path) for path in paths if path.exists()]
+    if existing and not overwrite:
+        raise SystemExit(f"Refusing to overwrite {', '.join(existing)}: pass --overwrite, or write elsewhere")
+
+
 def finished_cells(out: Path) -> list[tuple[Path, dict[str, Any]]]:
     """
     The finished cells under a grid's ``--out`` folder, whatever grid wrote them.

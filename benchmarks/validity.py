@@ -5,17 +5,17 @@ the expert checkpoint) against "unsafe" ones (uniform random), with the next sta
 (the MuJoCo state is set from the observation, then stepped) and once predicted by the DASP model (its latent
 forward model, the paper's, or with `--forward-model residual` the residual one).
 
-    python benchmarks/validity.py --behavior-dir ../shared/behavior --size 200000 --pretrain-steps 30000
+    python -m benchmarks.validity --behavior-dir ../shared/behavior --size 200000 --pretrain-steps 30000
 
 The dataset (medium and expert checkpoints, half each) is built with ``sb3_dasp.datasets.build.collect`` when it
-is not stored yet. Prints a markdown table and writes it with the settings to ``--out`` (JSON).
+is not stored yet. Prints a markdown table and writes it with the settings to ``--out`` (JSON), which must not
+exist yet (``--overwrite`` replaces it).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -25,6 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
+from benchmarks.run import machine_description, refuse_overwrite
 from sb3_dasp import DASP
 from sb3_dasp.common import PRECISIONS
 from sb3_dasp.dasp.density import FORWARD_MODELS
@@ -65,7 +66,9 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(Path(__file__).with_name("validity.json")))
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args()
+    refuse_overwrite(Path(args.out), overwrite=args.overwrite)
     th.set_num_threads(1)
     start = time.time()
 
@@ -119,13 +122,13 @@ def main() -> None:
     print("\n".join(table))
     print(", ".join(f"{k}: {v:.2f}" for k, v in ratios.items()))
     result = {
-        "command": "python benchmarks/validity.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()),
+        "command": "python -m benchmarks.validity "
+        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "overwrite"),
         "dataset": f"{args.dataset} ({dataset.total_steps} transitions: {args.medium} and {args.expert})",
         "tau": dasp_model.tau.item(),
         "scores": scores,
         "ratios": ratios,
-        "machine": f"{platform.machine()} {platform.node()}",
+        "machine": machine_description(),
         "minutes": round((time.time() - start) / 60, 1),
     }
     Path(args.out).write_text(json.dumps(result, indent=2))

@@ -82,14 +82,20 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     with open(out / "oos-step1.csv") as file:
         assert len(list(csv.DictReader(file))) == 2 * 7
     assert (out / "oos-step1.md").read_text() == text
+    with pytest.raises(SystemExit, match="overwrite .*oos-step1.csv, .*oos-step1.md: pass --overwrite"):
+        oos_eval.main([str(out), "--start-step", "1", "--episodes", "1"])
     with pytest.raises(SystemExit, match="No finished cells"):
         oos_eval.main([str(tmp_path / "empty"), "--start-step", "1"])
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
     assert "| fp32 | sac-n | 2 |" in text and (out / "q_quality.md").read_text() == text
+    with pytest.raises(SystemExit, match="overwrite .*q_quality.md: pass --overwrite"):
+        q_quality.main([str(out), "--states", "50"])
+    rerun = q_quality.main([str(out), "--states", "50", "--overwrite"])
+    assert rerun.endswith(text.split("\n", 1)[1]) and (out / "q_quality.md").read_text() == rerun
     with pytest.raises(SystemExit, match="No DASP / SAC-N cells"):
-        q_quality.main([str(out), "--configs", "dasp"])
+        q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
 
 
 def test_returns_to_go(hopper_ids):
