@@ -72,6 +72,33 @@ def test_buffer_reads_the_hdf5_file_as_minari_does(hopper_dataset, monkeypatch):
     assert 0 < fast[1].size() < fast[0].size()
 
 
+def test_buffer_reads_arrow_datasets_through_minari(hopper_dataset):
+    pytest.importorskip("pyarrow")  # Minari's Arrow format (the minari[arrow] extra)
+    from minari.data_collector import EpisodeBuffer
+
+    episodes = [
+        EpisodeBuffer(
+            id=int(episode.id),
+            observations=episode.observations,
+            actions=episode.actions,
+            rewards=episode.rewards,
+            terminations=episode.terminations,
+            truncations=episode.truncations,
+        )
+        for episode in hopper_dataset.iterate_episodes()
+    ]
+    arrow = minari.create_dataset_from_buffers(
+        "test/hopper/random-arrow-v0", episodes, env=hopper_dataset.spec.env_spec, data_format="arrow"
+    )
+    assert arrow.storage.metadata["data_format"] == "arrow"
+    for ours, theirs in zip(
+        buffer_arrays(OfflineReplayBuffer.from_dataset(arrow)),
+        buffer_arrays(OfflineReplayBuffer.from_dataset(hopper_dataset)),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(ours, theirs)
+
+
 @pytest.mark.parametrize("reported", [499, 501])
 def test_step_count_must_match_the_episodes(chain_dataset, reported):
     chain_dataset._total_steps = reported  # metadata that disagrees with the stored episodes (500 steps)
