@@ -16,9 +16,9 @@ import json
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import minari
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dasp import DASP
 from sb3_dasp.datasets import DatasetNotFoundError, resolve_dataset
@@ -74,7 +74,8 @@ def main() -> None:
         f"({model._precision}, {th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
-    result = evaluate_normalized(model, gym.make("Hopper-v5"), dataset=dataset, n_eval_episodes=args.episodes)
+    eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
+    result = evaluate_normalized(model, eval_env, dataset=dataset, n_eval_episodes=args.episodes)
     model.save(args.out)
     summary = {
         "data": source,

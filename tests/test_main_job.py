@@ -1,0 +1,35 @@
+"""The README's main job (``scripts/main_job.py``), at a tiny budget: offline data, reproducible, no overwrite."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+MAIN_JOB = Path(__file__).resolve().parents[1] / "scripts" / "main_job.py"
+TINY = ["--steps", "30", "--pretrain-steps", "20", "--collect", "1000", "--episodes", "2"]
+
+
+def run_main_job(out: Path, datasets: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(datasets)}
+    return subprocess.run(
+        [sys.executable, str(MAIN_JOB), *TINY, "--out", str(out)], env=env, capture_output=True, text=True
+    )
+
+
+def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
+    summaries = []
+    for run in ("a", "b"):  # each from scratch: its own dataset folder, built offline
+        done = run_main_job(tmp_path / run, tmp_path / f"minari-{run}")
+        assert done.returncode == 0, done.stderr
+        assert "Data: local/hopper/medium-v0, built now" in done.stdout
+        summary = json.loads((tmp_path / f"{run}.json").read_text())
+        assert (tmp_path / f"{run}.zip").exists() and summary["model"] == f"{tmp_path / run}.zip"
+        summaries.append({k: v for k, v in summary.items() if k not in ("minutes", "model")})
+    assert summaries[0] == summaries[1]  # same seed: same data, same training, same seeded evaluation
+    assert summaries[0]["gradient_steps"] == 30 and summaries[0]["normalized_score"] is not None
+
+    again = run_main_job(tmp_path / "a", tmp_path / "minari-a")
+    assert again.returncode != 0 and f"{tmp_path / 'a'}.zip exists" in again.stderr
