@@ -36,8 +36,8 @@ def collect(
     for _ in range(n_steps):
         action = env.action_space.sample() if policy is None else policy(obs, rng)
         obs, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            obs, _ = env.reset()
+        if terminated or truncated:  # Minari would seed an unseeded reset at random: keep the seeded stream
+            obs, _ = env.reset(options={"minari_autoseed": False})
     dataset = env.create_dataset(dataset_id, algorithm_name="tests", **create_kwargs)
     env.close()
     return dataset
