@@ -25,7 +25,8 @@ import numpy as np
 
 from benchmarks.run import machine_description
 from benchmarks.throughput import hopper_sized_dataset
-from sb3_dasp.buffers import OfflineReplayBuffer
+from sb3_dasp.common.buffers import OfflineReplayBuffer
+from sb3_dasp.datasets import resolve_dataset
 
 
 def measure(dataset: minari.MinariDataset, compare_minari: bool) -> dict:
@@ -78,7 +79,7 @@ def main() -> None:
             dataset = hopper_sized_dataset(args.synthetic, episode_length=args.episode_length)
             result["write_seconds"] = round(time.perf_counter() - start, 1)
         else:
-            dataset = minari.load_dataset(args.dataset)
+            dataset = resolve_dataset(args.dataset, download=False)
         result.update(measure(dataset, args.compare_minari))
     result["machine"] = machine_description()
     print(json.dumps(result))

@@ -20,18 +20,24 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import minari
 import torch as th
 
-from benchmarks.run import finished_cells, machine_description, oos_table, refuse_overwrite, write_oos_csv
-from sb3_dasp import DASP
+from benchmarks.run import (
+    finished_cells,
+    load_cell_model,
+    machine_description,
+    oos_table,
+    refuse_overwrite,
+    write_oos_csv,
+)
+from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.oos import evaluate_oos
 
 
-def load_final_model(folder: Path) -> Any:
-    """The final model of a cell: a DASP zip, or a d3rlpy model behind SB3's ``predict``."""
+def load_final_model(folder: Path, config: str) -> Any:
+    """The final model of a cell: a zip of the package's algorithms, or a d3rlpy model behind SB3's ``predict``."""
     if (folder / "last_model.zip").exists():
-        return DASP.load(folder / "last_model.zip", device="cpu")
+        return load_cell_model(folder, config)
     import d3rlpy
 
     from benchmarks.anchors import D3rlpyPolicy
@@ -52,10 +58,12 @@ def main(argv: list[str] | None = None) -> str:
     refuse_overwrite(stem.with_suffix(".csv"), stem.with_suffix(".md"), overwrite=args.overwrite)
     cells = finished_cells(out)
     results = [result for _, result in cells]
-    datasets = {dataset_id: minari.load_dataset(dataset_id) for dataset_id in {r["dataset"] for r in results}}
+    datasets = {
+        dataset_id: resolve_dataset(dataset_id, download=False) for dataset_id in {r["dataset"] for r in results}
+    }
     for folder, result in cells:
         result["oos"] = evaluate_oos(
-            load_final_model(folder),
+            load_final_model(folder, result["config"]),
             result["env_id"],
             n_eval_episodes=args.episodes,
             dataset=datasets[result["dataset"]],

@@ -8,25 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-#: The paper's DASP hyperparameters (alpha, sigma) per environment name, standard MuJoCo (section 5.1).
-PAPER_HYPERPARAMS: dict[str, tuple[float, float]] = {
-    "HalfCheetah": (0.1, 0.001),
-    "Hopper": (0.1, 0.005),
-    "Walker2d": (0.05, 0.01),
-}
-
-#: The paper's DASP hyperparameters (alpha, sigma) per environment name for the perturbed benchmark (Table 3).
-PAPER_OOS_HYPERPARAMS: dict[str, tuple[float, float]] = {
-    "HalfCheetah": (0.1, 0.05),
-    "Hopper": (0.1, 0.005),
-    "Walker2d": (0.1, 0.07),
-}
-
 #: The DASP weights of the paper's alpha study (Table 5).
 ALPHA_STUDY = (0.01, 0.05, 0.1, 0.5, 3.0, 10.0, 100.0)
 
 #: The baseline configurations every preset compares DASP with (``td3bc`` needs the ``anchors`` extra).
-BASELINES = ("sac-n", "td3bc")
+BASELINES = ("rorl", "sacn", "td3bc")
 
 
 @dataclass
@@ -74,9 +60,9 @@ def make_preset(
     if name == "oos":
         return Preset(
             [_hopper(namespace, "medium")],
-            ["dasp-oos", *BASELINES],
+            ["dasp-oos", "rorl-oos", "sacn", "td3bc"],
             oos=True,
-            description="Table 3: OOS-MuJoCo on medium, with the paper's OOS alpha and sigma",
+            description="Table 3: OOS-MuJoCo on medium, with the authors' perturbed-benchmark settings",
         )
     if name == "mixes":
         levels = [f"expert-random{round(100 * ratio)}" for ratio in random_ratios]

@@ -2,9 +2,10 @@
 discounted return-to-go, for comparing grids that differ in one setting (``--precision fp32`` and ``bf16``, say).
 
     MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.q_quality \\
-        benchmarks/results/hopper100k-10k benchmarks/results/hopper100k-10k-bf16 --configs sac-n dasp-a10-res
+        benchmarks/results/hopper100k-10k benchmarks/results/hopper100k-10k-bf16 --configs sacn dasp
 
-For every finished DASP / SAC-N cell of each grid, ``last_model.zip`` is loaded and its critics are evaluated on
+For every finished cell of an SB3 configuration of each grid, ``last_model.zip`` is loaded and its critics are
+evaluated on
 ``--states`` dataset transitions (the same ones for every model, drawn with ``--seed``). The return-to-go G of a
 transition is the discounted sum of the rewards to the end of its episode; transitions of truncated episodes whose
 remaining steps carry more than 1% of the discount mass are left out, so G is within 1% of the true discounted
@@ -25,8 +26,9 @@ import minari
 import numpy as np
 import torch as th
 
-from benchmarks.run import finished_cells, machine_description, mean_std, refuse_overwrite
-from sb3_dasp import DASP
+from benchmarks.run import finished_cells, load_cell_model, machine_description, mean_std, refuse_overwrite
+from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp.datasets import resolve_dataset
 
 
 def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -52,7 +54,9 @@ def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarr
     return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
 
 
-def critic_fit(model: DASP, observations: np.ndarray, actions: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+def critic_fit(
+    model: OfflineSAC, observations: np.ndarray, actions: np.ndarray, returns: np.ndarray
+) -> dict[str, float]:
     """Min-over-critics Q of the transitions against their returns-to-go.
 
     :return: mean Q, mean G, mean bias ``Q - G`` and the Pearson correlation of Q and G
@@ -90,15 +94,17 @@ def main(argv: list[str] | None = None) -> str:
             if (folder / "last_model.zip").exists() and (args.configs is None or result["config"] in args.configs):
                 cells.append((grid, folder, result))
     if not cells:
-        raise SystemExit(f"No DASP / SAC-N cells with configs {args.configs} in {args.grids}")
+        raise SystemExit(f"No SB3 cells with configs {args.configs} in {args.grids}")
 
     data: dict[tuple[str, float], tuple[np.ndarray, ...]] = {}
     rows: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
     for grid, folder, result in cells:
-        model = DASP.load(folder / "last_model.zip", device="cpu")
+        model = load_cell_model(folder, result["config"])
         key = (result["dataset"], model.gamma)
         if key not in data:
-            observations, actions, returns = returns_to_go(minari.load_dataset(result["dataset"]), model.gamma)
+            observations, actions, returns = returns_to_go(
+                resolve_dataset(result["dataset"], download=False), model.gamma
+            )
             pick = np.random.default_rng(args.seed).choice(len(returns), min(args.states, len(returns)), replace=False)
             data[key] = observations[pick], actions[pick], returns[pick]
         fit = critic_fit(model, *data[key])

@@ -1,12 +1,15 @@
 """Benchmark runner: a grid of Minari datasets x configurations x seeds, trained offline at a gradient budget.
 
     python -m benchmarks.run --preset standard --namespace local --budget 10000 --seeds 0 1 2 --workers 2
-    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp sac-n td3bc --oos --ray auto
+    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp rorl sacn td3bc --oos --ray auto
 
-Configurations: ``dasp`` (the paper's alpha and sigma of the environment), ``dasp-oos`` (the paper's OOS-MuJoCo
-alpha and sigma), ``dasp-a<alpha>`` (DASP with that weight, the paper's sigma), each with a ``-res`` suffix for the
-DASP model's residual forward model (``dasp-a10-res``), ``sac-n`` (the same code with ``dasp_alpha=0``) and
-``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). Every model is scored the same way: SB3's
+Configurations: ``sacn``, ``edac``, ``rorl`` and ``dasp`` (the package's algorithms; RORL and DASP with the authors'
+preset of the dataset, ``sb3_dasp.presets``, picked from the dataset id's environment and level), ``rorl-oos`` and
+``dasp-oos`` (the perturbed-benchmark presets), then optional suffixes in this order: ``-a<alpha>`` (DASP's actor
+weight ``dasp_alpha``), ``-k<K>`` (``num_samples``, the perturbations per state), ``-res`` (the DASP model's
+residual forward model): ``dasp-a10-k4-res``; and ``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). A dataset
+whose level has no preset (the expert/random mixes, the medium subsets) takes its environment's medium preset.
+Every model is scored the same way: SB3's
 ``evaluate_policy`` on the dataset's environment, normalised with the dataset's reference scores, every
 ``--eval-freq`` gradient steps; the table reports the last evaluation, the best one (picked online, which an offline
 method may not do) only in its own column. ``--oos`` also evaluates the final model on OOS-MuJoCo, both modes.
@@ -45,10 +48,20 @@ import torch as th
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from benchmarks.presets import PAPER_HYPERPARAMS, PAPER_OOS_HYPERPARAMS, PRESETS, make_preset
-from sb3_dasp import DASP
+from benchmarks.presets import PRESETS, make_preset
+from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized
 from sb3_dasp.oos import OOS_LEVELS, OOS_MODES, evaluate_oos
+from sb3_dasp.presets import PRESET_NAMES, preset
+
+#: The algorithm of each configuration's first word.
+ALGORITHMS: dict[str, type[OfflineSAC]] = {"sacn": SACN, "edac": EDAC, "rorl": RORL, "dasp": DASP}
+#: A configuration name of an SB3 algorithm (see the module docstring).
+CONFIG_PATTERN = re.compile(
+    r"(?P<algo>sacn|edac|rorl|dasp)(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
+)
 
 #: Name of the file that marks a finished cell.
 RESULT_FILE = "result.json"
@@ -69,7 +82,7 @@ class Settings:
     :param budget: Gradient steps per cell.
     :param eval_freq: Gradient steps between evaluations (divides ``budget``).
     :param eval_episodes: Episodes per evaluation.
-    :param n_critics: Critics of DASP and SAC-N.
+    :param n_critics: Critics of every SB3 algorithm (None: the configuration's own, 10 or the preset's).
     :param pretrain_steps: DASP model pretraining steps (not counted in ``budget``).
     :param batch_size: Minibatch size of every algorithm.
     :param precision: ``precision`` of DASP and SAC-N.
@@ -84,7 +97,7 @@ class Settings:
     budget: int
     eval_freq: int
     eval_episodes: int = 10
-    n_critics: int = 10
+    n_critics: int | None = None
     pretrain_steps: int = 100_000
     batch_size: int = 256
     precision: str = "fp32"
@@ -94,35 +107,71 @@ class Settings:
     datasets_path: str = ""
 
 
-def config_kwargs(config: str, env_name: str) -> dict[str, Any] | None:
+def preset_name(dataset_id: str, oos: bool = False) -> str:
     """
-    The DASP arguments of an SB3 configuration, or None for the ``td3bc`` anchor.
+    The preset of a dataset: ``<env>-<level>`` from an id ``<namespace>/<env>/<level>-v<k>``, the environment's
+    medium preset for levels without one, and the ``-oos`` preset with ``oos``.
+
+    :param dataset_id: Minari dataset id.
+    :param oos: The perturbed-benchmark preset.
+    :return: A name of :data:`sb3_dasp.presets.PRESET_NAMES`.
+    """
+    parts = dataset_id.split("/")
+    if len(parts) < 2:
+        raise ValueError(f"Dataset id {dataset_id!r} names no environment: use <namespace>/<env>/<level>-v<k>")
+    env, level = parts[-2], re.sub(r"-v\d+$", "", parts[-1])
+    name = f"{env}-medium-oos" if oos else f"{env}-{level}"
+    if name not in PRESET_NAMES and not oos:
+        name = f"{env}-medium"
+    if name not in PRESET_NAMES:
+        raise ValueError(f"No preset for dataset {dataset_id!r} (environment {env!r}): known {PRESET_NAMES}")
+    return name
+
+
+def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], dict[str, Any]] | None:
+    """
+    The algorithm and constructor arguments of a configuration on a dataset, or None for the ``td3bc`` anchor.
 
     :param config: Configuration name (see the module docstring).
-    :param env_name: Environment name without version (``"Hopper"``), for the paper's per-environment settings.
-    :return: ``dasp_alpha``, ``state_noise`` and for ``-res`` the ``policy_kwargs``, or None.
+    :param dataset_id: Minari dataset id (its environment and level pick the preset).
+    :return: The algorithm class and its arguments.
     """
     if config == "td3bc":
         return None
-    if config == "sac-n":
-        return {"dasp_alpha": 0.0}
-    if config.startswith("dasp") and config.endswith("-res"):
-        kwargs = config_kwargs(config.removesuffix("-res"), env_name)
-        assert kwargs is not None  # a DASP configuration
-        return {**kwargs, "policy_kwargs": {"dasp_forward_model": "residual"}}
-    table = PAPER_OOS_HYPERPARAMS if config == "dasp-oos" else PAPER_HYPERPARAMS
-    if env_name not in table:
-        raise ValueError(f"No paper DASP settings for {env_name!r} (known: {sorted(table)})")
-    alpha, sigma = table[env_name]
-    if config in ("dasp", "dasp-oos"):
-        return {"dasp_alpha": alpha, "state_noise": sigma}
-    match = re.fullmatch(r"dasp-a(\d+(?:\.\d*)?(?:e-?\d+)?)", config)
+    match = CONFIG_PATTERN.fullmatch(config)
     if match is None:
         raise ValueError(
-            f"Unknown configuration {config!r}: dasp, dasp-oos, dasp-a<alpha> (each with an optional -res), sac-n "
-            "or td3bc"
+            f"Unknown configuration {config!r}: sacn, edac, rorl[-oos] or dasp[-oos] with optional -a<alpha> "
+            "(dasp), -k<K> (rorl, dasp) and -res (dasp) suffixes, or td3bc"
         )
-    return {"dasp_alpha": float(match.group(1)), "state_noise": sigma}
+    algo = match["algo"]
+    uses_preset = algo in ("rorl", "dasp")
+    if not uses_preset and (match["oos"] or match["k"]):
+        raise ValueError(f"Configuration {config!r}: -oos and -k<K> need rorl or dasp")
+    if algo != "dasp" and (match["alpha"] or match["res"]):
+        raise ValueError(f"Configuration {config!r}: -a<alpha> and -res need dasp")
+    kwargs: dict[str, Any] = preset(preset_name(dataset_id, bool(match["oos"])), algo) if uses_preset else {}
+    if match["alpha"]:
+        kwargs["dasp_alpha"] = float(match["alpha"])
+    if match["k"]:
+        kwargs["num_samples"] = int(match["k"])
+    if match["res"]:
+        kwargs["policy_kwargs"] = {"dasp_forward_model": "residual"}
+    return ALGORITHMS[algo], kwargs
+
+
+def load_cell_model(folder: Path, config: str) -> OfflineSAC:
+    """
+    The final model of a cell of an SB3 configuration, on the CPU.
+
+    :param folder: The cell's folder.
+    :param config: Its configuration name.
+    :return: The model of ``last_model.zip``.
+    """
+    match = CONFIG_PATTERN.fullmatch(config)
+    if match is None:
+        raise ValueError(f"Configuration {config!r} has no SB3 model")
+    return ALGORITHMS[match["algo"]].load(folder / "last_model.zip", device="cpu")
 
 
 def cell_dir(settings: Settings, dataset_id: str, config: str, seed: int) -> Path:
@@ -160,13 +209,14 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         os.environ["MINARI_DATASETS_PATH"] = settings.datasets_path
     folder = cell_dir(settings, dataset_id, config, seed)
     folder.mkdir(parents=True, exist_ok=True)
-    dataset = minari.load_dataset(dataset_id)
+    dataset = resolve_dataset(dataset_id, download=False)
     env_id = dataset.env_spec.id
     evaluations: list[dict[str, float]] = []
     eval_seed = 10_000 + seed
-    kwargs = config_kwargs(config, env_id.split("-")[0])
+    algorithm = config_algorithm(config, dataset_id)
+    kwargs = None if algorithm is None else algorithm[1]
     start = time.time()
-    if kwargs is None:
+    if algorithm is None:
         from benchmarks.anchors import train_td3bc
 
         eval_env = _eval_env(dataset, eval_seed)
@@ -187,11 +237,14 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             dataset, settings.budget, settings.eval_freq, on_eval, seed, settings.batch_size, folder / "last_model.d3"
         )
     else:
-        model = DASP(
+        algo, kwargs = algorithm
+        if settings.n_critics is not None:
+            kwargs["n_critics"] = settings.n_critics
+        if algo is DASP:
+            kwargs["dasp_pretrain_steps"] = settings.pretrain_steps
+        model = algo(
             "MlpPolicy",
             dataset=dataset,
-            n_critics=settings.n_critics,
-            dasp_pretrain_steps=settings.pretrain_steps,
             batch_size=settings.batch_size,
             precision=settings.precision,
             download=False,
@@ -573,7 +626,8 @@ def write_report(
             f"Command: `{command}`",
             "",
             f"Budget {settings.budget} gradient steps per cell, evaluation every {settings.eval_freq} steps over "
-            f"{settings.eval_episodes} episodes; DASP/SAC-N: {settings.n_critics} critics, DASP pretraining "
+            f"{settings.eval_episodes} episodes; critics: {settings.n_critics or 'each configuration its own'}, "
+            f"DASP pretraining "
             f"{settings.pretrain_steps} steps, batch {settings.batch_size}, precision {settings.precision}"
             + (
                 f"; OOS {settings.oos_episodes} episodes per condition, perturbation after "
@@ -609,12 +663,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--namespace", default="local", help="Minari namespace of the preset's datasets")
     parser.add_argument("--size", type=int, default=1_000_000, help="size the recipe built (names the subsets)")
     parser.add_argument("--datasets", nargs="+", help="Minari dataset ids (override the preset's)")
-    parser.add_argument("--configs", nargs="+", help="configurations (default: the preset's, or dasp sac-n td3bc)")
+    parser.add_argument("--configs", nargs="+", help="configurations (default: the preset's, or dasp rorl sacn td3bc)")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--budget", type=int, default=10_000, help="gradient steps per cell")
     parser.add_argument("--eval-freq", type=int, default=1_000, help="gradient steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--n-critics", type=int, default=10)
+    parser.add_argument("--n-critics", type=int, help="critics of every SB3 configuration (default: their own)")
     parser.add_argument("--pretrain-steps", type=int, default=100_000, help="DASP model pretraining steps")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
@@ -630,11 +684,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.datasets = args.datasets or (preset.datasets if preset else None)
     if not args.datasets:
         parser.error("give --preset or --datasets")
-    args.configs = args.configs or (preset.configs if preset else ["dasp", "sac-n", "td3bc"])
+    args.configs = args.configs or (preset.configs if preset else ["dasp", "rorl", "sacn", "td3bc"])
     args.oos = args.oos or bool(preset and preset.oos)
-    for config in args.configs:  # check the names before any cell runs
-        try:
-            config_kwargs(config, "Hopper")
+    for config, dataset in ((config, dataset) for config in args.configs for dataset in args.datasets):
+        try:  # check the names before any cell runs
+            config_algorithm(config, dataset)
         except ValueError as error:
             parser.error(str(error))
     if args.budget % args.eval_freq:

@@ -1,25 +1,74 @@
-"""Gradient steps per second of DASP (DASP term off and on, fp32 and bf16, the DASP model's latent and residual
-forward models) against SB3's SAC with 10 critics.
+"""Gradient steps per second of SAC-N, EDAC, RORL and DASP at hopper-medium settings, where each step's time goes
+by loss term, and how close the step comes to this machine's matmul peak; SB3's SAC with 10 critics is the
+reference.
 
-All runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which costs the
-update the same as real ones). Each configuration is warmed up, then timed over ``--steps`` gradient steps;
-``--repeats`` alternating rounds give the median rate and the median of the per-round ratios to SB3.
-``--configs`` picks configurations (SB3's SAC always runs). ``--profile N`` then profiles N more steps of each
-and splits their self CPU time by operator group. Results are printed and written to ``--out`` (JSON lines).
+Configurations (``--configs``), each in every precision of ``--precisions`` (bf16: bf16 matmuls under autocast,
+the default on an AMX CPU; fp32), with ``--n-critics`` critics of ``--net-arch`` hidden layers (10, 3 x 256):
 
-    python benchmarks/throughput.py --steps 300 --repeats 3 --threads 2
+- ``sacn``: SAC-N;
+- ``edac``: EDAC with eta 1;
+- ``rorl``: ``preset("hopper-medium", "rorl")``, K = 20 perturbations per state;
+- ``dasp``: ``preset("hopper-medium", "dasp")``, the paper's latent forward model;
+- ``dasp-res``: the same with the residual forward model.
+
+``--num-samples K [K ...]`` replaces the presets' K (one row per K for RORL and the DASPs). The DASP model is
+pretrained for ``--pretrain-steps`` steps by one ``learn()`` call before any timing, so pretraining is not timed;
+``--net-arch`` sets the actor's and critics' layers, the DASP model keeps its own (two of 256).
+SB3's ``SAC(n_critics=...)`` (SB3's default 2 x 256 networks, fp32) runs in the same process.
+
+Timing: all runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which cost
+the update the same as real ones). Every configuration is warmed up, then ``--repeats`` rounds each time every
+configuration for ``--steps`` gradient steps; a row's rate is one over its median step time over the rounds, its
+ratio to SB3 both the ratio of the medians and the median of the per-round ratios (less exposed to a noisy
+machine).
+
+Time per term, by ablation on the same model: a term whose weight is 0 is not computed, so each round also times
+the step with the terms switched off one after another (weights set to 0 in the order of :data:`TERM_SWITCHES`:
+``dasp_critic_lambda``, ``dasp_alpha``, ``q_ood_reg``, ``q_smooth_reg``, ``policy_smooth_reg``, EDAC's ``eta``). A
+term's cost is the step time with it and the earlier terms off subtracted from the time with only the earlier
+terms off (the median of that difference over the rounds); what is left when every term is off is ``sacn_core``
+(the actor pass, entropy coefficient, SAC-N's ``policy`` and ``td`` terms, both updates, the target update). Work
+two terms share is counted in the term switched off last: the actor pass at RORL's perturbed states, which the
+DASP actor term reuses, counts in ``policy_smooth``, and ``dasp_actor`` and ``dasp_critic`` are what DASP adds to
+RORL.
+
+FLOPs: ``torch.utils.flop_counter.FlopCounterMode`` over one gradient step counts the matmuls of the forward and
+backward passes (``mm``, ``addmm``, ``bmm``, ``baddbmm``: 2 m n k each; element-wise work and the optimiser are not
+counted), and the same ablation splits them by term. Achieved FLOP/s is a row's FLOPs per step over its median
+step time. The peak it is compared with is measured in the same run, with the same threads: the best of
+``--peak-repeats`` timings of ``torch.bmm`` of the step's dominant shape, [critics, K * batch, width] x
+[critics, width, width] at the largest K, in bf16 and in fp32 (bf16 rows are compared with the bf16 peak, fp32 rows
+and SB3 with the fp32 peak), taken before and after the timing rounds. The issue's goal, at least 50% of that peak
+for RORL and DASP at K = 20, is printed for each such row.
+
+``--profile N`` profiles N more full steps of each row and splits their self CPU time by operator group;
+``--nonfinite-check`` times the models' ``check_finite()`` (``learn()``'s NaN guard). Results are printed and
+appended to ``--out`` (JSON lines: a header with the machine and the peaks, then one line per row).
+
+Each round times every row once per variant (up to seven for the DASPs, each K and precision its own row): the
+defaults (10 steps, 3 rounds) are sized for the slow K = 20 rows; the fast rows want more steps on their own.
+
+    python benchmarks/throughput.py --steps 10 --repeats 3 --threads 2
+    python benchmarks/throughput.py --configs sacn edac --steps 100 --repeats 3 --threads 2
+    python benchmarks/throughput.py --configs rorl dasp --precisions bf16 --num-samples 2 5 10 20
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import platform
+import re
 import statistics
 import tempfile
 import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import minari
@@ -27,16 +76,46 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
+from torch.utils.flop_counter import FlopCounterMode
 
-from sb3_dasp import DASP
-from sb3_dasp.common import cpu_has_amx, resolve_precision
+from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.precision import cpu_has_amx, resolve_precision
+from sb3_dasp.presets import preset
 
 OBS_DIM, ACT_DIM = 11, 3
+
+#: The configurations, in the order they run and print.
+CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res")
+#: The configurations with K perturbations per state (the others have no K).
+PERTURBED_CONFIGS = ("rorl", "dasp", "dasp-res")
+#: The dataset whose authors' settings RORL and DASP run with.
+PRESET = "hopper-medium"
+#: The issue's goal: this fraction of the matmul peak, for these configurations, at this K.
+GOAL_FRACTION, GOAL_CONFIGS, GOAL_K = 0.5, PERTURBED_CONFIGS, 20
+#: The reference row's name.
+SB3 = "sb3_sac"
+#: The name of what is left of a step when every term is switched off.
+CORE = "sacn_core"
+#: The terms of the ablation, in the order they are switched off, each with the weight that switches it off.
+TERM_SWITCHES = (
+    ("dasp_critic", "dasp_critic_lambda"),
+    ("dasp_actor", "dasp_alpha"),
+    ("ood", "q_ood_reg"),
+    ("q_smooth", "q_smooth_reg"),
+    ("policy_smooth", "policy_smooth_reg"),
+    ("diversity", "eta"),
+)
 
 
 def hopper_sized_dataset(n_transitions: int, seed: int = 0, episode_length: int = 1000) -> minari.MinariDataset:
     """A Minari dataset of random Hopper-sized transitions in episodes of ``episode_length`` steps (no env
-    stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``."""
+    stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``.
+
+    :param n_transitions: number of transitions (rounded down to whole episodes)
+    :param seed: seed of the random transitions
+    :param episode_length: steps per episode
+    :return: the dataset
+    """
     from minari.data_collector import EpisodeBuffer
 
     rng = np.random.default_rng(seed)
@@ -57,11 +136,60 @@ def hopper_sized_dataset(n_transitions: int, seed: int = 0, episode_length: int 
     )
 
 
-def time_steps(train, steps: int) -> float:
-    """Gradient steps per second of ``train(steps)``."""
+class _GlobalScope:
+    """A stand-in for ``FlopCounterMode``'s module tracker that puts every count under "Global" and installs no
+    module hooks: the tracker's hooks make ``torch.autograd.grad`` fail ("A leaf node was passed to
+    _will_engine_execute_node", pytorch/pytorch#131753), and EDAC's term calls it inside the step."""
+
+    parents = frozenset({"Global"})
+
+    def __enter__(self) -> _GlobalScope:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    """The matmul FLOPs of ``fn()``, forward and backward, as ``FlopCounterMode`` counts them (2 m n k per matmul).
+
+    :param fn: the work to count
+    :return: the FLOPs
+    """
+    counter = FlopCounterMode(display=False)
+    if hasattr(counter, "mod_tracker"):  # the torch versions whose counter tracks modules
+        counter.mod_tracker = _GlobalScope()
+    with counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def bmm_peak(n: int, rows: int, width: int, dtype: th.dtype, repeats: int, min_seconds: float = 0.05) -> float:
+    """The best rate of ``torch.bmm`` of [n, rows, width] x [n, width, width] in ``dtype`` on the CPU.
+
+    Each of the ``repeats`` timings runs enough calls to last about ``min_seconds``; the fastest call rate wins.
+
+    :param n: batch of matrices (the critics)
+    :param rows: rows of the left matrices (perturbed states times batch)
+    :param width: hidden width
+    :param dtype: ``th.bfloat16`` or ``th.float32``
+    :param repeats: timings
+    :param min_seconds: least duration of one timing
+    :return: GFLOP/s
+    """
+    left, right = th.randn(n, rows, width).to(dtype), th.randn(n, width, width).to(dtype)
+    out = th.bmm(left, right)
+    th.bmm(left, right, out=out)
     start = time.perf_counter()
-    train(steps)
-    return steps / (time.perf_counter() - start)
+    th.bmm(left, right, out=out)
+    calls = max(1, math.ceil(min_seconds / max(time.perf_counter() - start, 1e-9)))
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            th.bmm(left, right, out=out)
+        best = min(best, (time.perf_counter() - start) / calls)
+    return 2 * n * rows * width * width / best / 1e9
 
 
 #: Operator groups of ``--profile``: the torch operators whose self time each group sums.
@@ -73,8 +201,13 @@ PROFILE_GROUPS = {
 }
 
 
-def profile_steps(train, steps: int) -> dict[str, float]:
-    """Self CPU milliseconds per gradient step of ``train(steps)``, by operator group (the rest is "other")."""
+def profile_steps(train: Callable[[int], None], steps: int) -> dict[str, float]:
+    """Self CPU milliseconds per gradient step of ``train(steps)``, by operator group (the rest is "other").
+
+    :param train: runs that many gradient steps
+    :param steps: gradient steps to profile
+    :return: milliseconds per step by group
+    """
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -86,128 +219,415 @@ def profile_steps(train, steps: int) -> dict[str, float]:
     return {name: round(ms, 2) for name, ms in totals.items()}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=300, help="timed gradient steps per round")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds (median reported)")
-    parser.add_argument("--threads", type=int, default=th.get_num_threads(), help="torch threads")
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--n-critics", type=int, default=10)
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument(
-        "--configs", nargs="+", default=None, help="configurations to time besides sb3_sac (default: all)"
-    )
-    parser.add_argument("--profile", type=int, default=0, help="also profile this many steps per configuration")
-    parser.add_argument("--out", default=str(Path(__file__).with_name("throughput.jsonl")))
-    args = parser.parse_args()
-    th.set_num_threads(args.threads)
+@contextlib.contextmanager
+def weights_off(model: object, attributes: Sequence[str]) -> Iterator[None]:
+    """Set the term weights ``attributes`` of ``model`` to 0 inside the block (their terms are then not computed).
 
+    :param model: the algorithm
+    :param attributes: names of its weight attributes
+    """
+    saved = {name: getattr(model, name) for name in attributes}
+    for name in attributes:
+        setattr(model, name, 0.0)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(model, name, value)
+
+
+def active_terms(model: object) -> list[tuple[str, str]]:
+    """The terms of :data:`TERM_SWITCHES` that ``model`` computes: those whose weight it has and is positive.
+
+    :param model: the algorithm
+    :return: (term, weight attribute) pairs, in switch-off order
+    """
+    terms = [(term, attr) for term, attr in TERM_SWITCHES if getattr(model, attr, 0.0) > 0]
+    # the DASP critic term lives inside Q smoothing: without it, it is not computed
+    if getattr(model, "q_smooth_reg", 0.0) == 0:
+        terms = [(term, attr) for term, attr in terms if term != "dasp_critic"]
+    return terms
+
+
+@dataclass
+class Bench:
+    """One row: a model and the step variants timed on it.
+
+    :param config: configuration name
+    :param precision: ``"bf16"`` or ``"fp32"``
+    :param num_samples: K, None for configurations without perturbations
+    :param train: runs that many gradient steps of the model
+    :param model: the algorithm (None for SB3's SAC, whose step is not split)
+    :param terms: the terms switched off one after another, with their weight attributes
+    :param ms: per variant (0: the full step; i: terms 1..i off), milliseconds per step of each round
+    :param flops: per variant, matmul FLOPs of one step
+    :param extra: measurements added to the row as they are (profile, non-finite check)
+    """
+
+    config: str
+    precision: str
+    num_samples: int | None
+    train: Callable[[int], None]
+    model: Any = None
+    terms: list[tuple[str, str]] = field(default_factory=list)
+    ms: list[list[float]] = field(default_factory=list)
+    flops: list[int] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """The row's name in the printed table."""
+        return self.config if self.num_samples is None else f"{self.config} K={self.num_samples}"
+
+    def variants(self) -> Iterator[contextlib.AbstractContextManager]:
+        """The step variants: the full step, then with terms 1..i switched off, for i = 1..len(terms)."""
+        for i in range(len(self.terms) + 1):
+            yield weights_off(self.model, [attr for _, attr in self.terms[:i]])
+
+
+def time_steps(train: Callable[[int], None], steps: int) -> float:
+    """Milliseconds per gradient step of ``train(steps)``.
+
+    :param train: runs that many gradient steps
+    :param steps: gradient steps
+    :return: milliseconds per step
+    """
+    start = time.perf_counter()
+    train(steps)
+    return (time.perf_counter() - start) * 1000 / steps
+
+
+def build_sb3(env: gym.Env, dataset: minari.MinariDataset, args: argparse.Namespace) -> Bench:
+    """SB3's SAC with ``--n-critics`` critics, its buffer filled with the dataset's first episode.
+
+    :param env: the environment of its spaces
+    :param dataset: the dataset
+    :param args: the command line
+    :return: its row
+    """
+    episode = dataset[0]
+    sac = SAC(
+        "MlpPolicy",
+        env,
+        buffer_size=len(episode.actions),
+        batch_size=args.batch_size,
+        policy_kwargs=dict(n_critics=args.n_critics),
+        learning_starts=0,
+        device="cpu",
+        seed=0,
+    )
+    obs = episode.observations
+    for t in range(len(obs) - 1):
+        sac.replay_buffer.add(obs[t], obs[t + 1], episode.actions[t], 0.0, False, [{}])
+    sac.set_logger(configure(None, []))
+    return Bench(SB3, "fp32", None, lambda n: sac.train(gradient_steps=n, batch_size=args.batch_size))
+
+
+def build(
+    config: str, precision: str, num_samples: int | None, dataset: minari.MinariDataset, args: argparse.Namespace
+) -> Bench:
+    """One configuration's model, after one ``learn()`` step (which pretrains the DASP model of the DASPs).
+
+    :param config: one of :data:`CONFIGS`
+    :param precision: ``"bf16"`` or ``"fp32"``
+    :param num_samples: K for the perturbed configurations (None: the preset's)
+    :param dataset: the dataset
+    :param args: the command line
+    :return: its row
+    """
+    policy_kwargs: dict[str, Any] = dict(net_arch=list(args.net_arch))
+    kwargs: dict[str, Any] = {}
+    if config == "edac":
+        algo: type[SACN] = EDAC
+        kwargs["eta"] = 1.0
+    elif config == "rorl":
+        algo = RORL
+        kwargs.update(preset(PRESET, "rorl"))
+    else:
+        algo = DASP if config.startswith("dasp") else SACN
+    if algo is DASP:
+        kwargs.update(preset(PRESET, "dasp"), dasp_pretrain_steps=args.pretrain_steps)
+        if config == "dasp-res":
+            policy_kwargs["dasp_forward_model"] = "residual"
+    if num_samples is not None:
+        kwargs["num_samples"] = num_samples
+    kwargs.update(n_critics=args.n_critics)
+    model = algo(
+        "MlpPolicy",
+        dataset=dataset,
+        batch_size=args.batch_size,
+        precision=precision,
+        policy_kwargs=policy_kwargs,
+        device="cpu",
+        seed=0,
+        **kwargs,
+    )
+    model.set_logger(configure(None, []))
+    model.learn(1, log_interval=None)
+    return Bench(
+        config,
+        precision,
+        getattr(model, "num_samples", None),
+        lambda n: model.train(gradient_steps=n, batch_size=args.batch_size),
+        model,
+        active_terms(model),
+    )
+
+
+def time_check_finite(model: Any, calls: int = 200) -> float | None:
+    """Microseconds per call of the model's ``check_finite()`` after a step (None when it has none).
+
+    :param model: the algorithm
+    :param calls: calls timed
+    :return: microseconds per call
+    """
+    check = getattr(model, "check_finite", None)
+    if check is None:
+        return None
+    check()
+    start = time.perf_counter()
+    for _ in range(calls):
+        check()
+    return (time.perf_counter() - start) * 1e6 / calls
+
+
+def machine_description() -> str:
+    """One line on the machine: architecture, CPU model, CPUs, AMX, load average."""
+    cpu = platform.processor() or ""
+    with contextlib.suppress(OSError):
+        names = re.findall(r"model name\s*:\s*(.*)", Path("/proc/cpuinfo").read_text())
+        cpu = names[0] if names else cpu
+    load = ",".join(f"{x:.1f}" for x in os.getloadavg())
+    return f"{platform.machine()} {cpu} cpus={os.cpu_count()} amx_bf16={cpu_has_amx()} load={load}".replace("  ", " ")
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command that reruns this measurement, with every option spelled out.
+
+    :param args: the parsed command line
+    :return: the command
+    """
+    parts = ["python benchmarks/throughput.py"]
+    for key, value in vars(args).items():
+        flag = f"--{key.replace('_', '-')}"
+        if key == "out" or value is None or value is False:
+            continue
+        if value is True:
+            parts.append(flag)
+        else:
+            parts.append(f"{flag} {' '.join(map(str, value)) if isinstance(value, list) else value}")
+    return " ".join(parts)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The command line.
+
+    :param argv: the arguments (None: ``sys.argv``)
+    :return: the parsed arguments
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=10, help="timed gradient steps per round and variant")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds (medians reported)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed gradient steps per variant first")
+    parser.add_argument("--threads", type=int, default=th.get_num_threads(), help="torch threads")
+    parser.add_argument("--configs", nargs="+", choices=CONFIGS, default=list(CONFIGS), help="besides sb3_sac")
+    parser.add_argument("--precisions", nargs="+", choices=("bf16", "fp32"), default=["bf16", "fp32"])
+    parser.add_argument("--num-samples", type=int, nargs="+", default=None, help="K (default: the presets', 20)")
+    parser.add_argument("--n-critics", type=int, default=10, help="critics of every model, SB3's SAC too")
+    parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256, 256], help="hidden layers (ours)")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--dataset-size", type=int, default=20_000, help="random transitions (1000 per episode)")
+    parser.add_argument("--pretrain-steps", type=int, default=10, help="untimed DASP model pretraining steps")
+    parser.add_argument("--peak-repeats", type=int, default=5, help="timings of the matmul peak (best kept)")
+    parser.add_argument("--profile", type=int, default=0, help="also profile this many steps per row")
+    parser.add_argument("--nonfinite-check", action="store_true", help="also time check_finite()")
+    parser.add_argument("--out", default=str(Path(__file__).with_name("throughput.jsonl")), help="JSON lines")
+    args = parser.parse_args(argv)
+    for name in ("steps", "repeats", "threads", "n_critics", "batch_size", "peak_repeats"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1")
+    if args.dataset_size < max(1000, args.batch_size):
+        parser.error("--dataset-size must be at least 1000 (one episode) and --batch-size")
+    if any(k < 1 for k in args.num_samples or ()):
+        parser.error("--num-samples must be at least 1")
+    return args
+
+
+def measure_peaks(args: argparse.Namespace, rows: int) -> dict[str, float]:
+    """GFLOP/s of the bmm peak in each precision (bf16 only when a row runs it).
+
+    :param args: the command line
+    :param rows: rows of the left matrices
+    :return: GFLOP/s by precision
+    """
+    width = max(args.net_arch)
+    dtypes = {"bf16": th.bfloat16, "fp32": th.float32}
+    wanted = [p for p in ("bf16", "fp32") if p in args.precisions or p == "fp32"]
+    return {p: bmm_peak(args.n_critics, rows, width, dtypes[p], args.peak_repeats) for p in wanted}
+
+
+def row_of(bench: Bench, base: Bench, peaks: dict[str, float]) -> dict[str, Any]:
+    """A row's JSON line: rate, ratio to SB3, time and FLOPs per term, achieved FLOP/s and the peak's fraction.
+
+    :param bench: the row, timed and counted
+    :param base: SB3's row, timed in the same rounds
+    :param peaks: GFLOP/s of the peak by precision
+    :return: the line
+    """
+    full = bench.ms[0]
+    ms = statistics.median(full)
+    peak = peaks[bench.precision]
+    names = [term for term, _ in bench.terms]
+    # variant i - 1 has term i on, variant i has it off; what is left at the end is the core
+    ms_terms = {CORE: statistics.median(bench.ms[-1])}
+    flop_terms = {CORE: bench.flops[-1]}
+    for i, name in enumerate(names, start=1):
+        ms_terms[name] = statistics.median(a - b for a, b in zip(bench.ms[i - 1], bench.ms[i], strict=True))
+        flop_terms[name] = bench.flops[i - 1] - bench.flops[i]
+    term_fraction = {
+        name: round(flop_terms[name] / (ms_terms[name] / 1000) / 1e9 / peak, 3) if ms_terms[name] > 0 else None
+        for name in ms_terms
+    }
+    achieved = bench.flops[0] / (ms / 1000) / 1e9
+    row: dict[str, Any] = {
+        "config": bench.config,
+        "precision": bench.precision,
+        "num_samples": bench.num_samples,
+        "steps_per_s": round(1000 / ms, 1),
+        "x_sb3": round(statistics.median(base.ms[0]) / ms, 2),
+        "x_sb3_paired": round(statistics.median(b / a for a, b in zip(full, base.ms[0], strict=True)), 2),
+        "ms_per_step": round(ms, 2),
+        "ms_per_term": {name: round(value, 2) for name, value in ms_terms.items()},
+        "flops_per_step": bench.flops[0],
+        "flops_per_term": flop_terms,
+        "achieved_gflop_s": round(achieved, 1),
+        "peak_gflop_s": round(peak, 1),
+        "peak_fraction": round(achieved / peak, 3),
+        "term_peak_fraction": term_fraction,
+        "rounds_ms": [round(x, 3) for x in full],
+    }
+    if bench.model is None:  # SB3's step is not split into terms
+        for key in ("ms_per_term", "flops_per_term", "term_peak_fraction"):
+            del row[key]
+    if bench.config in GOAL_CONFIGS and bench.num_samples == GOAL_K:
+        row["goal_met"] = achieved / peak >= GOAL_FRACTION
+    row.update(bench.extra)
+    return row
+
+
+def print_row(row: dict[str, Any], label: str) -> None:
+    """Print a row: one line of the table, then its time, FLOPs and peak fraction per term.
+
+    :param row: the row's JSON line
+    :param label: its name
+    """
+    print(
+        f"{label:>16} {row['precision']:>5} {row['steps_per_s']:8.1f} {row['x_sb3']:6.2f} ({row['x_sb3_paired']:4.2f})"
+        f" {row['ms_per_step']:8.2f} {row['flops_per_step'] / 1e9:9.3f} {row['achieved_gflop_s']:8.1f}"
+        f" {100 * row['peak_fraction']:6.1f}%"
+    )
+    if len(row.get("ms_per_term", ())) > 1:
+        parts = []
+        for name, ms in row["ms_per_term"].items():
+            fraction = row["term_peak_fraction"][name]
+            share = "-" if fraction is None else f"{100 * fraction:.0f}%"
+            parts.append(f"{name} {ms:.2f} ms {row['flops_per_term'][name] / 1e9:.3f} GFLOP {share}")
+        print(" " * 18 + "per term (ms, GFLOP, % of peak): " + " | ".join(parts))
+    if "profile_ms_per_step" in row:
+        profile = row["profile_ms_per_step"]
+        print(" " * 18 + "profile, self CPU ms per step: " + ", ".join(f"{k} {v}" for k, v in profile.items()))
+    if "check_finite_us" in row:
+        print(" " * 18 + f"check_finite(): {row['check_finite_us']:.1f} us per call")
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Build every row, time it, count its FLOPs, measure the peaks, print the table and append it to ``--out``.
+
+    :param argv: the arguments (None: ``sys.argv``)
+    :return: the JSON lines written: the header, then one per row
+    """
+    args = parse_args(argv)
+    th.set_num_threads(args.threads)
+    ks: list[int | None] = list(args.num_samples or [None])
+    peak_k = max(args.num_samples or [preset(PRESET, "rorl")["num_samples"]])
+    saved_path = os.environ.get("MINARI_DATASETS_PATH")
     with tempfile.TemporaryDirectory() as root:
         os.environ["MINARI_DATASETS_PATH"] = root
-        dataset = hopper_sized_dataset(20_000)
-        env = gym.make("Hopper-v5")
-        configs = {
-            "sb3_sac": None,
-            "dasp_off_fp32": dict(dasp_alpha=0.0, precision="fp32"),
-            "dasp_on_fp32": dict(dasp_alpha=0.1, precision="fp32"),
-            "dasp_off_bf16": dict(dasp_alpha=0.0, precision="bf16"),
-            "dasp_on_bf16": dict(dasp_alpha=0.1, precision="bf16"),
-            "dasp_on_res_fp32": dict(
-                dasp_alpha=0.1, precision="fp32", policy_kwargs=dict(dasp_forward_model="residual")
-            ),
-            "dasp_on_res_bf16": dict(
-                dasp_alpha=0.1, precision="bf16", policy_kwargs=dict(dasp_forward_model="residual")
-            ),
-        }
-        unknown = set(args.configs or ()) - set(configs)
-        if unknown:
-            parser.error(f"unknown --configs {sorted(unknown)}; choose from {sorted(configs)}")
-        configs = {
-            name: kwargs for name, kwargs in configs.items() if kwargs is None or name in (args.configs or configs)
-        }
-        trainers = {}
-        sac = SAC(
-            "MlpPolicy",
-            env,
-            batch_size=args.batch_size,
-            policy_kwargs=dict(n_critics=args.n_critics),
-            learning_starts=0,
-            device=args.device,
-            seed=0,
-        )
-        obs = dataset[0].observations
-        for t in range(len(obs) - 1):
-            sac.replay_buffer.add(obs[t], obs[t + 1], dataset[0].actions[t], 0.0, False, [{}])
-        sac.set_logger(configure(None, []))
-        trainers["sb3_sac"] = lambda n: sac.train(gradient_steps=n, batch_size=args.batch_size)
-        for name, kwargs in configs.items():
-            if kwargs is None:
-                continue
-            model = DASP(
-                "MlpPolicy",
-                env,
-                dataset=dataset,
-                n_critics=args.n_critics,
-                batch_size=args.batch_size,
-                dasp_pretrain_steps=10,
-                device=args.device,
-                seed=0,
-                **kwargs,
-            )
-            model.set_logger(configure(None, []))
-            if model.uses_dasp:
-                model.pretrain_dasp()
-            model.policy.dasp_model.requires_grad_(False)
-            trainers[name] = lambda n, m=model: m.train(gradient_steps=n, batch_size=args.batch_size)
+        try:
+            dataset = hopper_sized_dataset(args.dataset_size)
+            benches = [build_sb3(gym.make("Hopper-v5"), dataset, args)]
+            for config in args.configs:
+                for precision in args.precisions:
+                    for k in ks if config in PERTURBED_CONFIGS else [None]:
+                        benches.append(build(config, precision, k, dataset, args))
+        finally:
+            if saved_path is None:
+                os.environ.pop("MINARI_DATASETS_PATH", None)
+            else:
+                os.environ["MINARI_DATASETS_PATH"] = saved_path
 
-        for train in trainers.values():
-            train(20)  # warm-up
-        rates: dict[str, list[float]] = {name: [] for name in trainers}
+        peak_rows = peak_k * args.batch_size
+        peaks = measure_peaks(args, peak_rows)
+        for bench in benches:
+            for variant in bench.variants():
+                with variant:
+                    bench.train(args.warmup)
+                    bench.flops.append(count_flops(lambda b=bench: b.train(1)))
+                bench.ms.append([])
         for _ in range(args.repeats):
-            for name, train in trainers.items():
-                rates[name].append(time_steps(train, args.steps))
-        profiles = {name: profile_steps(train, args.profile) for name, train in trainers.items() if args.profile}
+            for bench in benches:
+                for i, variant in enumerate(bench.variants()):
+                    with variant:
+                        bench.ms[i].append(time_steps(bench.train, args.steps))
+        # the better of the peaks before and after the rounds: a busy moment only lowers one of them
+        after = measure_peaks(args, peak_rows)
+        peaks = {p: max(gflops, after[p]) for p, gflops in peaks.items()}
+        for bench in benches:
+            if args.profile:
+                bench.extra["profile_ms_per_step"] = profile_steps(bench.train, args.profile)
+            if args.nonfinite_check and bench.model is not None:
+                us = time_check_finite(bench.model)
+                if us is not None:
+                    bench.extra["check_finite_us"] = round(us, 1)
 
-    medians = {name: statistics.median(r) for name, r in rates.items()}
-    base = medians["sb3_sac"]
-    machine = f"{platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} amx_bf16={cpu_has_amx()}"
+    width = max(args.net_arch)
     header = {
-        "command": "python benchmarks/throughput.py "
-        + " ".join(
-            f"--{k.replace('_', '-')} {' '.join(v) if isinstance(v, list) else v}"
-            for k, v in vars(args).items()
-            if k != "out" and v is not None
-        ),
-        "machine": machine.strip(),
+        "command": command_line(args),
+        "machine": machine_description(),
         "torch": th.__version__,
         "threads": args.threads,
-        "auto_precision": resolve_precision("auto", th.device(args.device)),
+        "auto_precision": resolve_precision("auto", th.device("cpu")),
+        "peak_shape": [[args.n_critics, peak_rows, width], [args.n_critics, width, width]],
+        "peak_gflop_s": {p: round(g, 1) for p, g in peaks.items()},
     }
     print(json.dumps(header))
+    print(
+        f"peak: bmm [{args.n_critics}, {peak_rows}, {width}] x [{args.n_critics}, {width}, {width}], "
+        + ", ".join(f"{p} {g:.1f} GFLOP/s" for p, g in peaks.items())
+    )
+    print(
+        f"{'config':>16} {'prec':>5} {'steps/s':>8} {'x SB3':>6} {'(pair)':>6} {'ms/step':>8} {'GFLOP':>9}"
+        f" {'GFLOP/s':>8} {'% peak':>7}"
+    )
+    base = benches[0]
     lines = [header]
-    for name, rate in medians.items():
-        # the ratio within each round, where both ran seconds apart, is less exposed to a noisy machine
-        paired = statistics.median(r / b for r, b in zip(rates[name], rates["sb3_sac"], strict=True))
-        row = {
-            "config": name,
-            "steps_per_s": round(rate, 1),
-            "x_sb3": round(rate / base, 2),
-            "x_sb3_paired": round(paired, 2),
-            "rounds": rates[name],
-        }
-        print(
-            f"{name:>16}: {rate:7.1f} steps/s  {rate / base:5.2f}x SB3 SAC(n_critics={args.n_critics})"
-            f"  (median of per-round ratios {paired:.2f}x)"
-        )
-        if name in profiles:
-            row["profile_ms_per_step"] = profiles[name]
-            print(
-                " " * 18 + "profile, self CPU ms per step: " + ", ".join(f"{k} {v}" for k, v in profiles[name].items())
-            )
+    for bench in benches:
+        row = row_of(bench, base, peaks)
+        print_row(row, bench.label)
         lines.append(row)
+    goals = [row for row in lines[1:] if "goal_met" in row]
+    for row in goals:
+        print(
+            f"goal: {row['config']} {row['precision']} K={GOAL_K} reaches {100 * row['peak_fraction']:.1f}% of the "
+            f"{row['precision']} matmul peak ({row['achieved_gflop_s']:.1f} of {row['peak_gflop_s']:.1f} GFLOP/s); "
+            f"goal {100 * GOAL_FRACTION:.0f}%: {'met' if row['goal_met'] else 'not met'}"
+        )
+    if not goals:
+        print(f"goal: no row of {', '.join(GOAL_CONFIGS)} at K={GOAL_K} in this run")
     with open(args.out, "a") as out:
         for line in lines:
             out.write(json.dumps(line) + "\n")
+    return lines
 
 
 if __name__ == "__main__":

@@ -27,8 +27,9 @@ from stable_baselines3 import SAC
 
 from benchmarks.run import machine_description, refuse_overwrite
 from sb3_dasp import DASP
-from sb3_dasp.common import PRECISIONS
+from sb3_dasp.common.precision import PRECISIONS
 from sb3_dasp.dasp.density import FORWARD_MODELS
+from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.datasets.build import collect
 
 
@@ -74,7 +75,7 @@ def main() -> None:
 
     behavior = Path(args.behavior_dir)
     if args.dataset in minari.list_local_datasets():
-        dataset = minari.load_dataset(args.dataset)
+        dataset = resolve_dataset(args.dataset, download=False)
     else:
         policies = [behavior / args.medium, behavior / args.expert]
         dataset = collect("Hopper-v5", args.dataset, policy=policies, size=args.size, seed=args.seed)

@@ -1,26 +1,24 @@
-# DASP for the OOS-MuJoCo (out-of-sample, perturbed) benchmarks: the paper's settings (appendix, Table
-# "Hyperparameters of DASP in adversarial attack and OOS MuJoCo benchmarks"): alpha 0.1 everywhere and larger state
-# noise; the rest as in dasp.yml. Training is on the standard medium datasets; the perturbation only enters at
-# evaluation (sb3_dasp.oos.evaluate_oos on the saved model).
-Hopper-v5: &mujoco
+# DASP for the perturbed (OOS / attack) MuJoCo benchmarks: the authors' perturbed settings.
+# The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
+# settings, every constructor argument explicit); the other constructor arguments take their defaults.
+# Pick another dataset's settings with:
+#   -params preset:"'hopper-medium-replay'" dataset:"'local/hopper/medium-replay-v0'"
+# Offline: n_timesteps counts gradient steps (3000 epochs x 1000 in the authors' runs).
+# Training is on the medium datasets; the perturbation only enters at evaluation (sb3_dasp.oos).
+Hopper-v5:
+  preset: hopper-medium-oos
   dataset: mujoco/hopper/medium-v0
   n_timesteps: !!float 3e6
   policy: MlpPolicy
-  policy_kwargs: "dict(net_arch=[256, 256])"
-  n_critics: 10
-  learning_rate: !!float 3e-4
-  batch_size: 256
-  gamma: 0.99
-  tau: 0.005
-  dasp_alpha: 0.1
-  state_noise: 0.005
 
 HalfCheetah-v5:
-  <<: *mujoco
+  preset: halfcheetah-medium-oos
   dataset: mujoco/halfcheetah/medium-v0
-  state_noise: 0.05
+  n_timesteps: !!float 3e6
+  policy: MlpPolicy
 
 Walker2d-v5:
-  <<: *mujoco
+  preset: walker2d-medium-oos
   dataset: mujoco/walker2d/medium-v0
-  state_noise: 0.07
+  n_timesteps: !!float 3e6
+  policy: MlpPolicy

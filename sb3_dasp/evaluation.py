@@ -17,6 +17,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
+from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.datasets import resolve_dataset
 
 DatasetLike = str | MinariDataset | None
@@ -141,6 +142,8 @@ class NormalizedEvalCallback(EvalCallback):
     the best one, picked with online evaluations an offline method may not use, is shown separately, never instead.
     ``evaluations.npz`` (in ``log_path``) holds EvalCallback's arrays (``timesteps``, ``results``, ``ep_lengths``,
     ``successes``) and ``normalized_results`` (per-episode normalised scores; only with reference scores).
+    The three files are written atomically (:func:`sb3_dasp.common.atomic.atomic_save`): a run killed or failing
+    (disk full) while saving leaves the previous version of each file whole.
 
     With offline training (``DASP``), ``num_timesteps`` counts gradient steps and ``on_step`` is called once per
     gradient step, so ``eval_freq`` counts gradient steps, as ``timesteps`` in ``evaluations.npz`` do.
@@ -230,13 +233,15 @@ class NormalizedEvalCallback(EvalCallback):
             if scores is not None:
                 self.evaluations_normalized.append(scores.tolist())
                 kwargs["normalized_results"] = self.evaluations_normalized
-            np.savez(
-                self.log_path,
-                timesteps=self.evaluations_timesteps,
-                results=self.evaluations_results,
-                ep_lengths=self.evaluations_length,
+            arrays = {
+                "timesteps": self.evaluations_timesteps,
+                "results": self.evaluations_results,
+                "ep_lengths": self.evaluations_length,
                 **kwargs,
-            )
+            }
+            # np.savez appends ".npz" to a path without it, and writes a file object as it is: do the same here.
+            path = self.log_path if self.log_path.endswith(".npz") else f"{self.log_path}.npz"
+            atomic_save(path, lambda file: np.savez(file, **arrays))
 
         mean_reward, std_reward = float(np.mean(episode_rewards)), float(np.std(episode_rewards))
         self.last_mean_reward = mean_reward
@@ -261,15 +266,24 @@ class NormalizedEvalCallback(EvalCallback):
 
         continue_training = True
         if self.best_model_save_path is not None:
-            self.model.save(os.path.join(self.best_model_save_path, "last_model"))
+            self._save_model("last_model.zip")
         if mean_reward > self.best_mean_reward:
             if self.verbose >= 1:
                 print("New best mean reward!")
             if self.best_model_save_path is not None:
-                self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+                self._save_model("best_model.zip")
             self.best_mean_reward = mean_reward
             if self.callback_on_new_best is not None:
                 continue_training = self.callback_on_new_best.on_step()
         if self.callback is not None:
             continue_training = continue_training and self._on_event()
         return continue_training
+
+    def _save_model(self, name: str) -> None:
+        """
+        Save the model as ``best_model_save_path/name``, atomically: the previous file stays whole on any failure.
+
+        :param name: File name, with its ``.zip`` suffix.
+        """
+        assert self.best_model_save_path is not None
+        atomic_save(os.path.join(self.best_model_save_path, name), self.model.save)

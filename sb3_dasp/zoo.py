@@ -1,19 +1,24 @@
 """
-RL Zoo integration: run rl-zoo3's own ``train`` and ``enjoy`` (and ``train -optimize``) with ``--algo dasp``.
+RL Zoo integration: run rl-zoo3's own ``train`` and ``enjoy`` (and ``train -optimize``) with ``--algo`` one of
+``sacn``, ``edac``, ``rorl`` or ``dasp``.
 
-rl-zoo3 checks ``--algo`` against its ``ALGOS`` registry before anything else, so DASP registers itself first::
+rl-zoo3 checks ``--algo`` against its ``ALGOS`` registry before anything else, so the package registers its
+algorithms first::
 
+    python -m sb3_dasp.zoo train --algo rorl --env Hopper-v5 -conf hyperparams/rorl.yml
     python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -conf hyperparams/dasp.yml
     python -m sb3_dasp.zoo enjoy --algo dasp --env Hopper-v5 -f logs/ --no-render
     python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -conf hyperparams/dasp.yml -optimize \\
         --storage logs/study.log --study-name dasp-hopper
 
 Training is offline: the zoo's ``n_timesteps`` and ``--eval-freq`` count gradient steps, and the environment the
-zoo creates is only used for its spaces (checked against the dataset's) and for evaluation. For ``dasp`` the
-zoo's experiment manager is replaced by :class:`DASPExperimentManager`, which drops the online-only keys an
-off-policy configuration may carry and logs the D4RL normalised score (``eval/normalized_score``) during training.
+zoo creates is only used for its spaces (checked against the dataset's) and for evaluation. The zoo's experiment
+manager is replaced by :class:`OfflineExperimentManager`, which expands a ``preset`` key into the authors'
+settings of that dataset (:mod:`sb3_dasp.presets`), drops the online-only keys an off-policy configuration may
+carry and logs the D4RL normalised score (``eval/normalized_score``) during training.
 """
 
+import itertools
 import sys
 import warnings
 from collections.abc import Callable
@@ -27,12 +32,19 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
+from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.dasp import DASP
 from sb3_dasp.datasets import resolve_dataset
+from sb3_dasp.edac import EDAC
 from sb3_dasp.evaluation import NormalizedEvalCallback
+from sb3_dasp.presets import apply_preset
+from sb3_dasp.rorl import RORL
+from sb3_dasp.sac_n import SACN
 
-#: Name of DASP in rl-zoo3's registries (``--algo dasp``).
-ZOO_ALGO = "dasp"
+#: The package's algorithms by their names in rl-zoo3's registries (``--algo sacn``, ...).
+ZOO_ALGOS: dict[str, type[OfflineSAC]] = {"sacn": SACN, "edac": EDAC, "rorl": RORL, "dasp": DASP}
+#: The algorithms whose hyperparameters may name a ``preset`` (:mod:`sb3_dasp.presets`).
+PRESET_ALGOS = ("rorl", "dasp")
 
 #: Hyperparameters of online off-policy algorithms (SB3's SAC and its zoo configurations) that have no meaning
 #: offline: DASP trains on a fixed dataset and never steps the environment. They are dropped with a warning.
@@ -52,49 +64,112 @@ ONLINE_ONLY_KEYS = (
 )
 
 
+def sample_sacn_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Sample SAC-N hyperparameters (rl-zoo3's ``HYPERPARAMS_SAMPLER`` interface): the learning rate and the
+    ensemble size; the other algorithms' samplers add their own terms to these.
+
+    :param trial: the Optuna trial
+    :param n_actions: number of actions (unused: no action noise offline)
+    :param n_envs: number of environments (unused: training is offline)
+    :param additional_args: the zoo's extra arguments (unused)
+    :return: constructor arguments
+    """
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
+        "n_critics": trial.suggest_categorical("n_critics", [2, 5, 10]),
+    }
+
+
+def sample_edac_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Sample EDAC hyperparameters: SAC-N's and the gradient-diversity weight ``eta`` (CORL's range).
+
+    :param trial: the Optuna trial
+    :param n_actions: number of actions (unused)
+    :param n_envs: number of environments (unused)
+    :param additional_args: the zoo's extra arguments (unused)
+    :return: constructor arguments
+    """
+    params = sample_sacn_params(trial, n_actions, n_envs, additional_args)
+    params["eta"] = trial.suggest_float("eta", 0.1, 10.0, log=True)
+    return params
+
+
+def sample_rorl_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Sample RORL hyperparameters: SAC-N's, the weights of the smoothing terms and the OOD penalty's start value
+    (the preset of the configuration gives the radii, K and the schedule).
+
+    :param trial: the Optuna trial
+    :param n_actions: number of actions (unused)
+    :param n_envs: number of environments (unused)
+    :param additional_args: the zoo's extra arguments (unused)
+    :return: constructor arguments
+    """
+    params = sample_sacn_params(trial, n_actions, n_envs, additional_args)
+    params.update(
+        policy_smooth_reg=trial.suggest_float("policy_smooth_reg", 0.01, 1.0, log=True),
+        q_ood_reg=trial.suggest_float("q_ood_reg", 0.05, 1.0, log=True),
+    )
+    return params
+
+
 def sample_dasp_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
 ) -> dict[str, Any]:
     """
-    Sample DASP hyperparameters (rl-zoo3's ``HYPERPARAMS_SAMPLER`` interface).
-
-    The ranges hold the paper's settings (``dasp_alpha`` 0.05-0.1, ``state_noise`` 0.001-0.07, 10 critics) inside;
-    ``dasp_alpha`` spans the paper's ablation (0.01-100, Table 5), since at 0.1 the term weighs little here
-    (``benchmarks/RESULTS.md``).
+    Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100: the paper's ablation range,
+    Table 5, and the authors' 10) and the score threshold ``dasp_tau``.
 
     :param trial: the Optuna trial
-    :param n_actions: number of actions (unused: DASP has no action noise)
-    :param n_envs: number of environments (unused: training is offline)
+    :param n_actions: number of actions (unused)
+    :param n_envs: number of environments (unused)
     :param additional_args: the zoo's extra arguments (unused)
-    :return: DASP constructor arguments
+    :return: constructor arguments
     """
-    params = {
-        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
-        "dasp_alpha": trial.suggest_float("dasp_alpha", 0.01, 100.0, log=True),
-        "state_noise": trial.suggest_float("state_noise", 1e-4, 0.1, log=True),
-        "n_critics": trial.suggest_categorical("n_critics", [2, 5, 10]),
-        # "auto": the median DASP loss on the data; numbers are nats per (normalised) state dimension (on Hopper
-        # the data's loss has its 10% and 50% quantiles near -2.3 and -1.9; random actions reach +5)
-        "dasp_tau": trial.suggest_categorical("dasp_tau", ["auto", -2.5, -2.0, -1.0, 0.0]),
-    }
-    return convert_dasp_params(params)
+    params = sample_rorl_params(trial, n_actions, n_envs, additional_args)
+    params.update(
+        dasp_alpha=trial.suggest_float("dasp_alpha", 0.1, 100.0, log=True),
+        # "auto": the median DASP loss on the data; numbers are nats per (normalised) state dimension
+        dasp_tau=trial.suggest_categorical("dasp_tau", ["auto", -2.5, -2.0, -1.0, 0.0]),
+    )
+    return params
 
 
-def convert_dasp_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+#: The hyperparameter samplers of ``-optimize``.
+SAMPLERS = {
+    "sacn": sample_sacn_params,
+    "edac": sample_edac_params,
+    "rorl": sample_rorl_params,
+    "dasp": sample_dasp_params,
+}
+
+
+def convert_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
-    Turn the parameters of a trial into DASP constructor arguments (rl-zoo3's ``HYPERPARAMS_CONVERTER``
-    interface, used by ``--trial-id``): the sampler's parameters already are constructor arguments.
+    Turn the parameters of a trial into constructor arguments (rl-zoo3's ``HYPERPARAMS_CONVERTER`` interface,
+    used by ``--trial-id``): the samplers' parameters already are constructor arguments.
 
     :param sampled_params: the trial's parameters
-    :return: DASP constructor arguments
+    :return: constructor arguments
     """
     return dict(sampled_params)
 
 
-class DASPExperimentManager(ExperimentManager):
+class OfflineExperimentManager(ExperimentManager):
     """
-    rl-zoo3's ``ExperimentManager`` with the changes offline DASP needs; other algorithms are left as they are.
+    rl-zoo3's ``ExperimentManager`` with the changes the package's offline algorithms need; other algorithms are
+    left as they are.
 
+    - a ``preset`` key (rorl and dasp) is replaced by the authors' settings of that dataset
+      (:func:`sb3_dasp.presets.apply_preset`); keys given beside it win;
     - a single environment: ``n_envs`` would divide the zoo's ``eval_freq`` and ``save_freq``, which count
       gradient steps here;
     - the online-only keys of :data:`ONLINE_ONLY_KEYS` are dropped with a warning;
@@ -114,28 +189,36 @@ class DASPExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
-        if self.algo != ZOO_ALGO:
+        if self.algo not in ZOO_ALGOS:
             return super()._preprocess_hyperparams(hyperparams)
+        name = ZOO_ALGOS[self.algo].__name__
+        if "preset" in hyperparams:
+            if self.algo not in PRESET_ALGOS:
+                raise ValueError(
+                    f"preset={hyperparams['preset']!r}: {name} has no presets (they hold RORL's and DASP's "
+                    f"settings); use --algo {' or --algo '.join(PRESET_ALGOS)}, or drop the key"
+                )
+            hyperparams = apply_preset(hyperparams, self.algo)
         if hyperparams.get("n_envs", 1) != 1:
             warnings.warn(
-                f"DASP trains offline on one environment: ignoring n_envs={hyperparams['n_envs']}", stacklevel=2
+                f"{name} trains offline on one environment: ignoring n_envs={hyperparams['n_envs']}", stacklevel=2
             )
         hyperparams.pop("n_envs", None)
         dropped = sorted(key for key in ONLINE_ONLY_KEYS if key in hyperparams)
         if dropped:
             warnings.warn(
-                f"DASP trains offline: ignoring the online-only hyperparameters {', '.join(dropped)}", stacklevel=2
+                f"{name} trains offline: ignoring the online-only hyperparameters {', '.join(dropped)}", stacklevel=2
             )
         for key in dropped:
             del hyperparams[key]
         if hyperparams.get("normalize"):
             raise ValueError(
-                "DASP never steps its environment, so VecNormalize statistics would never be updated: "
+                f"{name} never steps its environment, so VecNormalize statistics would never be updated: "
                 "use 'normalize_observations: true' (the dataset's statistics) instead of 'normalize'"
             )
         if not isinstance(hyperparams.get("dataset"), str):
             raise ValueError(
-                f"The DASP hyperparameters for {self.env_name.gym_id} name no dataset: add 'dataset: <Minari id>' "
+                f"The {name} hyperparameters for {self.env_name.gym_id} name no dataset: add 'dataset: <Minari id>' "
                 "to the configuration or pass -params dataset:\"'<Minari id>'\""
             )
         self.dataset = hyperparams["dataset"]
@@ -144,7 +227,7 @@ class DASPExperimentManager(ExperimentManager):
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
-        if self.algo != ZOO_ALGO:
+        if self.algo not in ZOO_ALGOS:
             return
         self.callbacks = [
             self._normalized_eval_callback(callback) if type(callback) is EvalCallback else callback
@@ -176,13 +259,26 @@ class DASPExperimentManager(ExperimentManager):
 
 def register() -> None:
     """
-    Register DASP with rl-zoo3 as ``dasp``: in ``ALGOS``, ``HYPERPARAMS_SAMPLER`` and ``HYPERPARAMS_CONVERTER``, and
-    make the zoo's ``train`` use :class:`DASPExperimentManager`. Idempotent.
+    Register the package's algorithms with rl-zoo3 (``sacn``, ``edac``, ``rorl``, ``dasp``): in ``ALGOS``,
+    ``HYPERPARAMS_SAMPLER`` and ``HYPERPARAMS_CONVERTER``, and make the zoo's ``train`` use
+    :class:`OfflineExperimentManager`. Idempotent.
     """
-    ALGOS[ZOO_ALGO] = DASP
-    HYPERPARAMS_SAMPLER[ZOO_ALGO] = sample_dasp_params
-    HYPERPARAMS_CONVERTER[ZOO_ALGO] = convert_dasp_params
-    rl_zoo3.train.ExperimentManager = DASPExperimentManager  # type: ignore[misc]
+    for name, algo in ZOO_ALGOS.items():
+        ALGOS[name] = algo
+        HYPERPARAMS_SAMPLER[name] = SAMPLERS[name]
+        HYPERPARAMS_CONVERTER[name] = convert_params
+    rl_zoo3.train.ExperimentManager = OfflineExperimentManager  # type: ignore[misc]
+
+
+def _check_budget(args: list[str]) -> None:
+    """Refuse a gradient-step budget ``-n`` / ``--n-timesteps`` that is not positive (rl-zoo3 would silently
+    train the configuration's budget instead).
+
+    :param args: the command's arguments
+    """
+    for flag, value in itertools.pairwise(args):
+        if flag in ("-n", "--n-timesteps") and not (value.lstrip("-").isdigit() and int(value) > 0):
+            raise SystemExit(f"{flag} {value}: the number of gradient steps must be a positive integer")
 
 
 #: The rl-zoo3 commands the entry point runs (``train`` also runs ``-optimize``).
@@ -191,13 +287,16 @@ COMMANDS = {"train": rl_zoo3.train.train, "enjoy": enjoy}
 
 def main(argv: list[str] | None = None) -> None:
     """
-    Register DASP, then run an rl-zoo3 command with its own arguments: ``train ...`` or ``enjoy ...``.
+    Register the package's algorithms, then run an rl-zoo3 command with its own arguments: ``train ...`` or
+    ``enjoy ...``.
 
     :param argv: the command and its arguments (None: ``sys.argv[1:]``)
     """
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] not in COMMANDS:
         raise SystemExit(f"usage: python -m sb3_dasp.zoo {{{','.join(COMMANDS)}}} [rl-zoo3 arguments, see --help]")
+    if argv[0] == "train":
+        _check_budget(argv[1:])
     register()
     sys.argv = [f"{sys.argv[0]} {argv[0]}", *argv[1:]]
     COMMANDS[argv[0]]()

@@ -1,4 +1,4 @@
-"""The main job: train DASP offline on a Hopper dataset, evaluate it, save it.
+"""The main job: train DASP offline on a Hopper dataset with the authors' hopper-medium settings, evaluate it, save it.
 
 It uses the Minari dataset given by ``--dataset`` when it is stored locally or can be downloaded; on a machine
 with no network it builds ``local/hopper/medium-v0`` instead, from the medium-level Hopper-v5 behaviour policy
@@ -6,7 +6,7 @@ shipped with the package, and says so. It prints the dataset used, the normalise
 the model and a JSON summary were written.
 
     python scripts/main_job.py                       # about 10 minutes on 2 CPU cores
-    python scripts/main_job.py --steps 1000000 --pretrain-steps 100000   # a full run
+    python scripts/main_job.py --steps 3000000 --pretrain-steps 100000 --num-samples 20   # the paper's run
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ from sb3_dasp import DASP
 from sb3_dasp.datasets import DatasetNotFoundError, resolve_dataset
 from sb3_dasp.datasets.build import collect
 from sb3_dasp.evaluation import evaluate_normalized
+from sb3_dasp.presets import preset
 
 LOCAL_ID = "local/hopper/medium-v0"
+#: The authors' settings the job trains with (sb3_dasp.presets).
+PRESET = "hopper-medium"
 
 
 def get_dataset(dataset_id: str, collect_size: int, seed: int) -> tuple[minari.MinariDataset, str]:
@@ -35,7 +38,7 @@ def get_dataset(dataset_id: str, collect_size: int, seed: int) -> tuple[minari.M
     except DatasetNotFoundError:
         print(f"{dataset_id} is neither stored locally nor downloadable here: using a local dataset instead.")
     if LOCAL_ID in minari.list_local_datasets():
-        dataset = minari.load_dataset(LOCAL_ID)
+        dataset = resolve_dataset(LOCAL_ID, download=False)
         return dataset, f"{LOCAL_ID}, built earlier on this machine ({dataset.total_steps} transitions)"
     print(f"Building {LOCAL_ID}: {collect_size} transitions of the shipped medium Hopper-v5 policy ...")
     dataset = collect("Hopper-v5", LOCAL_ID, policy="medium", size=collect_size, seed=seed)
@@ -49,6 +52,9 @@ def main() -> None:
     parser.add_argument("--pretrain-steps", type=int, default=5_000, help="gradient steps of DASP pretraining")
     parser.add_argument("--collect", type=int, default=100_000, help="transitions of the local fallback dataset")
     parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
+    parser.add_argument(
+        "--num-samples", type=int, default=2, help="perturbations per state of the RORL and DASP terms (preset: 20)"
+    )
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="dasp_hopper", help="path of the saved model (.zip is added)")
@@ -59,19 +65,19 @@ def main() -> None:
     start = time.time()
     dataset, source = get_dataset(args.dataset, args.collect, args.seed)
     print(f"Data: {source}")
+    settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples}
     model = DASP(
         "MlpPolicy",
         dataset=dataset,
-        dasp_alpha=0.1,  # the paper's Hopper settings
-        state_noise=0.005,
+        **settings,
         dasp_pretrain_steps=args.pretrain_steps,
         precision=args.precision,
         seed=args.seed,
         verbose=0,
     )
     print(
-        f"Training DASP: {args.pretrain_steps} pretraining + {args.steps} RL gradient steps "
-        f"({model._precision}, {th.get_num_threads()} threads)"
+        f"Training DASP ({PRESET} preset, K={args.num_samples}): {args.pretrain_steps} pretraining + {args.steps} "
+        f"RL gradient steps ({model._precision}, {th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
     eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
@@ -79,6 +85,7 @@ def main() -> None:
     model.save(args.out)
     summary = {
         "data": source,
+        "settings": f"preset {PRESET} with num_samples={args.num_samples}",
         "gradient_steps": args.steps,
         "dasp_pretrain_steps": args.pretrain_steps,
         "precision": model._precision,

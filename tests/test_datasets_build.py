@@ -162,14 +162,20 @@ def test_mix_subset_combine_exact() -> None:
     assert both.storage.metadata["provenance"]["sources"] == ["local/pendulum/random-v0", "local/pendulum/expert-v0"]
 
 
-def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture) -> None:
+def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture, datasets_path: Path) -> None:
     argv = ["collect", "Pendulum-v1", "--dataset-id", "local/pendulum/random-v0", "--size", "50"]
     main(argv)
     with pytest.raises(SystemExit) as error:
         main(argv)
     assert error.value.code == 2 and "--force" in capsys.readouterr().err
-    main([*argv[:-1], "80", "--force"])
+    main([*argv[:-1], "80", "--force", "--chunk-steps", "30"])
     assert minari.load_dataset("local/pendulum/random-v0").total_steps == 80
+    # the replaced dataset, the staging folder and the lock are gone: Minari lists the one dataset
+    assert sorted(path.name for path in (datasets_path / "local" / "pendulum").iterdir()) == [
+        "namespace_metadata.json",
+        "random-v0",
+    ]
+    assert list(minari.list_local_datasets()) == ["local/pendulum/random-v0"]
 
 
 @pytest.mark.parametrize(
@@ -178,6 +184,9 @@ def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture) -> None:
         (["collect", "NoSuchEnv-v0", "--dataset-id", "local/x/y-v0", "--size", "10"], "NoSuchEnv-v0"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--policy", "nofile.zip"], "nofile.zip"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--ref-min-score", "1"], "give both"),
+        (["collect", "Pendulum-v1", "--dataset-id", "local/x/y"], "'local/x/y' has no version: use the form"),
+        (["collect", "Pendulum-v1", "--dataset-id", "local/x/.y-v0"], "is malformed: use the form"),
+        (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--chunk-steps", "0"], "chunk_steps=0"),
         (["mix", "--expert", "a-v0", "--random", "b-v0", "--dataset-id", "c-v0", "--random-ratio", "1.5"], "1.5"),
         (["subset", "missing-v0", "--dataset-id", "local/x/y-v0"], "missing-v0"),
         (["subset", "local/x/y-v0", "--dataset-id", "local/x/y-v0", "--force"], "own source"),

@@ -9,12 +9,13 @@ import torch as th
 from stable_baselines3.common.logger import configure
 
 from sb3_dasp import DASP, DASPModel
-from sb3_dasp.common import frozen
-from sb3_dasp.dasp.density import _kl_normal, _kl_standard_normal
+from sb3_dasp.common.torch_utils import frozen, kl_diag_normal
+from sb3_dasp.dasp.density import _kl_standard_normal
 from tests.conftest import collect, point_mass_policy
 
 TINY = dict(
     n_critics=2,
+    num_samples=2,
     batch_size=128,
     policy_kwargs=dict(net_arch=[32, 32], dasp_hidden_dim=64),
     seed=0,
@@ -86,7 +87,7 @@ def test_kl_against_the_prior_is_the_general_kl():
     th.manual_seed(0)
     mean, log_std = th.randn(8, 3), th.randn(8, 3)
     zeros = th.zeros_like(mean)
-    th.testing.assert_close(_kl_standard_normal(mean, log_std), _kl_normal(mean, log_std, zeros, zeros))
+    th.testing.assert_close(_kl_standard_normal(mean, log_std), kl_diag_normal(mean, log_std, zeros, zeros))
     th.testing.assert_close(_kl_standard_normal(zeros, zeros), th.zeros(8))
 
 
@@ -201,9 +202,9 @@ def test_alpha_zero_skips_the_dasp_model(point_dataset, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("the DASP model was used")
 
-    monkeypatch.setattr(DASPModel, "score", fail)
-    monkeypatch.setattr(DASPModel, "loss_terms", fail)
-    model = DASP("MlpPolicy", dataset=point_dataset, dasp_alpha=0.0, **TINY)
+    for method in ("score", "density_loss", "loss_terms"):
+        monkeypatch.setattr(DASPModel, method, fail)
+    model = DASP("MlpPolicy", dataset=point_dataset, dasp_alpha=0.0, dasp_critic_lambda=0.0, **TINY)
     model.learn(20)
     assert model.policy.dasp_model.n_updates.item() == 0
 
@@ -217,10 +218,11 @@ def test_finetune_keeps_training_the_model(point_dataset):
     assert not th.equal(pretrained, dasp_params(model))
 
 
-def test_authors_critic_variant(point_dataset):
+def test_critic_term_alone_uses_the_model(point_dataset):
     model = DASP(
         "MlpPolicy", dataset=point_dataset, dasp_alpha=0.0, dasp_critic_lambda=1.0, dasp_pretrain_steps=50, **TINY
     )
     model.learn(20)
     assert model.policy.dasp_model.is_trained  # the critic term uses the model, so it is pretrained
+    assert "dasp_critic_penalty" in model._train_stats and "dasp_actor_loss" not in model._train_stats
     assert all(th.isfinite(p).all() for p in model.critic.parameters())

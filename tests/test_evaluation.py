@@ -159,7 +159,14 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
     model = tiny_sac()
     model.set_logger(configure(None, []))
     saved = []
-    monkeypatch.setattr(model, "save", lambda path: saved.append(os.path.basename(path)))
+    atomic_save = evaluation.atomic_save
+
+    def record(path, writer, **kwargs):  # the checkpoints go through the atomic writer, by their final names
+        saved.append(os.path.basename(path))
+        return atomic_save(path, writer, **kwargs)
+
+    monkeypatch.setattr(evaluation, "atomic_save", record)
+    monkeypatch.setattr(model, "save", lambda file: file.write(b"model"))
     new_best = []
     callback = NormalizedEvalCallback(
         pendulum(),
@@ -176,7 +183,8 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
     callback.init_callback(model)
     for _ in range(3):
         assert callback.on_step()
-    assert saved == ["last_model", "best_model", "last_model", "best_model", "last_model"]
+    assert saved == ["last_model.zip", "best_model.zip", "last_model.zip", "best_model.zip", "last_model.zip"]
+    assert sorted(os.listdir(tmp_path)) == ["best_model.zip", "last_model.zip"]  # no temporary file left
     assert len(new_best) == 2 and callback.best_mean_reward == -1.0 and callback.last_mean_reward == -3.0
     assert callback.last_normalized_score == pytest.approx(80.0)
 

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from benchmarks import load_speed, oos_eval, q_quality, run
+from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.presets import preset
 from tests.conftest import collect
 
 HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
@@ -33,7 +35,7 @@ def _results(out: Path) -> dict[Path, float]:
 
 def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
     out = tmp_path / "out"
-    common = ["--datasets", *hopper_ids, "--configs", "dasp", "sac-n", "--workers", "1", *TINY, "--out", str(out)]
+    common = ["--datasets", *hopper_ids, "--configs", "dasp-k2", "sacn", "--workers", "1", *TINY, "--out", str(out)]
     argv = [*common, "--seeds", "0"]
     text = run.main(argv)
     finished = _results(out)
@@ -42,9 +44,11 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
         rows = list(csv.DictReader(file))
     assert len(rows) == 4 * 2
     assert {row["step"] for row in rows} == {"20", "40"}
-    assert {(row["dataset"], row["config"]) for row in rows} == {(d, c) for d in hopper_ids for c in ("dasp", "sac-n")}
+    assert {(row["dataset"], row["config"]) for row in rows} == {
+        (d, c) for d in hopper_ids for c in ("dasp-k2", "sacn")
+    }
     assert (out / "results.md").read_text() == text
-    assert "| test/hopper/random-v0 | dasp | 1 |" in text and "Best score (online pick)" in text
+    assert "| test/hopper/random-v0 | dasp-k2 | 1 |" in text and "Best score (online pick)" in text
     assert {path.name for path in out.glob("*.png")} == {
         "curves_test__hopper__random-v0.png",
         "curves_test__hopper__random-v1.png",
@@ -65,7 +69,7 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
 
 def test_workers_and_oos(hopper_ids, tmp_path):
     out = tmp_path / "out"
-    argv = ["--datasets", hopper_ids[0], "--configs", "sac-n", "--seeds", "0", "1", "--workers", "2", "--oos"]
+    argv = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "1", "--workers", "2", "--oos"]
     text = run.main([*argv, "--oos-episodes", "1", "--oos-start-step", "3", *TINY, "--out", str(out)])
     assert len(_results(out)) == 2
     with open(out / "oos.csv") as file:
@@ -73,12 +77,12 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert len(rows) == 2 * 7 and {row["mode"] for row in rows} == {"", "freeze", "push"}
     assert all(float(row["perturbed_fraction"]) == (row["mode"] != "") for row in rows)
     assert "perturbation after 3 agent steps" in text
-    assert "| test/hopper/random-v0 | sac-n | 2 |" in text and "push large" in text
+    assert "| test/hopper/random-v0 | sacn | 2 |" in text and "push large" in text
     assert " (2) |" in text  # both seeds reached the perturbation
 
     # the final models again, with another perturbation step
     text = oos_eval.main([str(out), "--start-step", "1", "--episodes", "1"])
-    assert "perturbation after 1 agent steps" in text and "| test/hopper/random-v0 | sac-n | 2 |" in text
+    assert "perturbation after 1 agent steps" in text and "| test/hopper/random-v0 | sacn | 2 |" in text
     with open(out / "oos-step1.csv") as file:
         assert len(list(csv.DictReader(file))) == 2 * 7
     assert (out / "oos-step1.md").read_text() == text
@@ -89,12 +93,12 @@ def test_workers_and_oos(hopper_ids, tmp_path):
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
-    assert "| fp32 | sac-n | 2 |" in text and (out / "q_quality.md").read_text() == text
+    assert "| fp32 | sacn | 2 |" in text and (out / "q_quality.md").read_text() == text
     with pytest.raises(SystemExit, match="overwrite .*q_quality.md: pass --overwrite"):
         q_quality.main([str(out), "--states", "50"])
     rerun = q_quality.main([str(out), "--states", "50", "--overwrite"])
     assert rerun.endswith(text.split("\n", 1)[1]) and (out / "q_quality.md").read_text() == rerun
-    with pytest.raises(SystemExit, match="No DASP / SAC-N cells"):
+    with pytest.raises(SystemExit, match="No SB3 cells"):
         q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
 
 
@@ -126,20 +130,28 @@ def test_oos_table_leaves_out_unperturbed_seeds():
     assert "| - |" in run.markdown_tables([result(0, 0.0, 0.0)])
 
 
-def test_config_kwargs():
-    assert run.config_kwargs("dasp", "Walker2d") == {"dasp_alpha": 0.05, "state_noise": 0.01}
-    assert run.config_kwargs("dasp-oos", "Walker2d") == {"dasp_alpha": 0.1, "state_noise": 0.07}
-    assert run.config_kwargs("dasp-a100", "Hopper") == {"dasp_alpha": 100.0, "state_noise": 0.005}
-    assert run.config_kwargs("dasp-a10-res", "Hopper") == {
-        "dasp_alpha": 10.0,
-        "state_noise": 0.005,
+def test_config_algorithm():
+    medium, mix = "local/walker2d/medium-v0", "bench/hopper/expert-random70-v0"
+    algo, kwargs = run.config_algorithm("dasp", medium)
+    assert algo is DASP and kwargs == preset("walker2d-medium", "dasp")
+    assert run.config_algorithm("rorl-oos", medium) == (RORL, preset("walker2d-medium-oos", "rorl"))
+    assert run.config_algorithm("rorl", mix) == (RORL, preset("hopper-medium", "rorl"))  # no preset for the mix
+    algo, kwargs = run.config_algorithm("dasp-a0.5-k4-res", medium)
+    assert kwargs == {
+        **preset("walker2d-medium", "dasp"),
+        "dasp_alpha": 0.5,
+        "num_samples": 4,
         "policy_kwargs": {"dasp_forward_model": "residual"},
     }
-    assert run.config_kwargs("sac-n", "Hopper") == {"dasp_alpha": 0.0}
-    assert run.config_kwargs("td3bc", "Hopper") is None
-    for config in ("cql", "sac-n-res", "dasp-res-a10"):
-        with pytest.raises(ValueError, match="Unknown configuration"):
-            run.config_kwargs(config, "Hopper")
+    assert run.config_algorithm("sacn", medium) == (SACN, {})
+    assert run.config_algorithm("edac", medium) == (EDAC, {})
+    assert run.config_algorithm("td3bc", medium) is None
+    for config, match in (("cql", "Unknown"), ("dasp-res-a10", "Unknown"), ("sacn-k4", "need rorl"),
+                          ("rorl-a3", "need dasp"), ("edac-res", "need dasp")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            run.config_algorithm(config, medium)
+    with pytest.raises(ValueError, match="No preset for dataset 'local/ant/medium-v0'"):
+        run.config_algorithm("rorl", "local/ant/medium-v0")
 
 
 def test_presets():
@@ -169,10 +181,10 @@ def test_td3bc_anchor(hopper_ids, tmp_path):
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray (ray extra) not installed")
 def test_ray_local(hopper_ids, tmp_path):
     out = tmp_path / "out"
-    argv = ["--datasets", hopper_ids[0], "--configs", "sac-n", "--seeds", "0", "--ray", "local"]
+    argv = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "--ray", "local"]
     text = run.main([*argv, *TINY, "--out", str(out)])
     assert len(_results(out)) == 1
-    assert "| test/hopper/random-v0 | sac-n | 1 |" in text
+    assert "| test/hopper/random-v0 | sacn | 1 |" in text
 
 
 def test_load_speed(hopper_ids, tmp_path, monkeypatch):

@@ -18,23 +18,37 @@ import yaml
 from optuna.trial import TrialState
 
 from sb3_dasp import DASP
-from sb3_dasp.zoo import ONLINE_ONLY_KEYS, ZOO_ALGO, DASPExperimentManager, main
+from sb3_dasp.presets import apply_preset
+from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, ZOO_ALGOS, OfflineExperimentManager, main
 from tests.conftest import collect
 
 ROOT = Path(__file__).resolve().parent.parent
-CONFIGS = [ROOT / "hyperparams" / "dasp.yml", ROOT / "hyperparams" / "dasp_oos.yml"]
-#: Keys the zoo consumes itself; every other key of a configuration goes to DASP's constructor.
-ZOO_KEYS = {"n_timesteps", "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
-#: The paper's appendix: (dasp_alpha, state_noise) of the standard and of the OOS benchmarks.
-PAPER = {
-    "dasp.yml": {"Hopper-v5": (0.1, 0.005), "HalfCheetah-v5": (0.1, 0.001), "Walker2d-v5": (0.05, 0.01)},
-    "dasp_oos.yml": {"Hopper-v5": (0.1, 0.005), "HalfCheetah-v5": (0.1, 0.05), "Walker2d-v5": (0.1, 0.07)},
+#: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).
+CONFIGS = {
+    "sacn": ["sacn.yml"],
+    "edac": ["edac.yml"],
+    "rorl": ["rorl.yml"],
+    "dasp": ["dasp.yml", "dasp_oos.yml"],
 }
+#: Keys the zoo consumes itself; every other key of a configuration goes to the algorithm's constructor.
+ZOO_KEYS = {"n_timesteps", "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
 REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}  # D4RL's Hopper references
 STEPS = 100
-#: The zoo's train command on the Hopper-v5 entry of hyperparams/dasp.yml, made small (the dataset is set per run).
-TRAIN = ["train", "--algo", "dasp", "--env", "Hopper-v5", "-conf", CONFIGS[0], "--seed", 0]
-TINY = ["dasp_pretrain_steps:50", "batch_size:32", "policy_kwargs:dict(net_arch=[32,32])"]
+#: Tiny settings for every algorithm (the RORL presets' K and ensemble made small).
+TINY = ["batch_size:32", "n_critics:2", "policy_kwargs:dict(net_arch=[32,32])"]
+TINY_OPTIMIZE = [*TINY[:1], "num_samples:2", "dasp_pretrain_steps:50", "policy_kwargs:dict(net_arch=[32,32])"]
+TINY_ALGO = {"rorl": ["num_samples:2"], "dasp": ["num_samples:2", "dasp_pretrain_steps:50"]}
+
+
+def train_args(algo: str, *args: object) -> list[object]:
+    """The zoo's train command on the Hopper-v5 entry of the algorithm's configuration, made small."""
+    config = ROOT / "hyperparams" / CONFIGS[algo][0]
+    return ["train", "--algo", algo, "--env", "Hopper-v5", "-conf", config, "--seed", 0, *args]
+
+
+def constructor_parameters(algo: type) -> set[str]:
+    """The keyword arguments of an algorithm's constructor, its own and its bases' (passed on as ``**kwargs``)."""
+    return {name for cls in algo.__mro__ if "__init__" in vars(cls) for name in inspect.signature(cls).parameters}
 
 
 @contextmanager
@@ -62,51 +76,62 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def trained(workdir: Path) -> Path:
-    """The run folder of a zoo training on the dataset with reference scores."""
-    zoo(workdir, *TRAIN, "-f", workdir / "logs", "-n", STEPS, "--eval-freq", STEPS // 2, "--eval-episodes", 2,
-        "-params", "dataset:'test/hopper/refs-v0'", "n_critics:2", *TINY)  # fmt: skip
-    return workdir / "logs" / "dasp" / "Hopper-v5_1"
+@pytest.fixture(scope="module", params=list(ZOO_ALGOS))
+def trained(request: pytest.FixtureRequest, workdir: Path) -> tuple[str, Path]:
+    """The algorithm and run folder of a zoo training on the dataset with reference scores."""
+    algo = request.param
+    zoo(workdir, *train_args(algo, "-f", workdir / "logs" / algo, "-n", STEPS, "--eval-freq", STEPS // 2,
+        "--eval-episodes", 2, "-params", "dataset:'test/hopper/refs-v0'", *TINY, *TINY_ALGO.get(algo, [])))  # fmt: skip
+    return algo, workdir / "logs" / algo / algo / "Hopper-v5_1"
 
 
-@pytest.mark.parametrize("config", CONFIGS, ids=lambda path: path.name)
-def test_configs_are_constructor_arguments(config: Path) -> None:
-    hyperparams = yaml.safe_load(config.read_text())
-    parameters = inspect.signature(DASP.__init__).parameters
-    assert set(hyperparams) == set(PAPER[config.name])
+@pytest.mark.parametrize(
+    ("algo", "config"), [(algo, name) for algo, names in CONFIGS.items() for name in names], ids=lambda value: value
+)
+def test_configs_are_constructor_arguments(algo: str, config: str) -> None:
+    hyperparams = yaml.safe_load((ROOT / "hyperparams" / config).read_text())
+    cls = ZOO_ALGOS[algo]
+    parameters = constructor_parameters(cls)
+    docs = "".join(base.__doc__ or "" for base in cls.__mro__)
+    assert set(hyperparams) == {"Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"}
     for env_id, entry in hyperparams.items():
-        kwargs = {key: value for key, value in entry.items() if key not in ZOO_KEYS}
+        assert ("preset" in entry) == (algo in PRESET_ALGOS)
+        kwargs = {key: value for key, value in apply_preset(entry, algo).items() if key not in ZOO_KEYS}
         for key in kwargs:
-            assert key in parameters and f":param {key}:" in (DASP.__doc__ or ""), f"{env_id}: {key}"
-        assert (kwargs["dasp_alpha"], kwargs["state_noise"]) == PAPER[config.name][env_id]
-        assert kwargs["n_critics"] == 10 and eval(kwargs["policy_kwargs"]) == {"net_arch": [256, 256]}
+            assert key in parameters and f":param {key}:" in docs, f"{env_id}: {key}"
         assert int(entry["n_timesteps"]) == 3_000_000
         assert kwargs["dataset"] == f"mujoco/{env_id.split('-')[0].lower()}/medium-v0"
-        kwargs.update(dataset=None, policy_kwargs=eval(kwargs["policy_kwargs"]))
-        model = DASP(env=gym.make(env_id), **kwargs)
-        assert model.n_critics == 10 and model.policy_kwargs["net_arch"] == [256, 256]
+        kwargs["dataset"] = None
+        model = cls(env=gym.make(env_id), **kwargs)
+        assert model.policy_kwargs.get("net_arch") is None and model.policy.net_arch == [256, 256, 256]
 
 
-def test_train(trained: Path) -> None:
-    assert (trained / "Hopper-v5.zip").is_file()
-    assert {"best_model.zip", "last_model.zip"} <= {path.name for path in trained.iterdir()}
-    config = yaml.unsafe_load((trained / "Hopper-v5" / "config.yml").read_text())
+def test_train(trained: tuple[str, Path]) -> None:
+    algo, run = trained
+    assert (run / "Hopper-v5.zip").is_file()
+    assert {"best_model.zip", "last_model.zip"} <= {path.name for path in run.iterdir()}
+    config = yaml.unsafe_load((run / "Hopper-v5" / "config.yml").read_text())
     assert config["dataset"] == "test/hopper/refs-v0" and config["n_critics"] == 2
-    evaluations = np.load(trained / "evaluations.npz")
+    evaluations = np.load(run / "evaluations.npz")
     assert list(evaluations["timesteps"]) == [STEPS // 2, STEPS]  # eval_freq counts gradient steps
     normalized = (
         100 * (evaluations["results"] - REFS["ref_min_score"]) / (REFS["ref_max_score"] - REFS["ref_min_score"])
     )
     np.testing.assert_allclose(evaluations["normalized_results"], normalized)
-    model = DASP.load(trained / "Hopper-v5.zip")
-    assert model.num_timesteps == STEPS and model.n_critics == 2 and model.policy.dasp_model.is_trained
+    model = ZOO_ALGOS[algo].load(run / "Hopper-v5.zip")
+    assert type(model) is ZOO_ALGOS[algo] and model.num_timesteps == STEPS and model.n_critics == 2
+    if algo in PRESET_ALGOS:  # the preset's values, but where -params overrode them
+        assert model.q_ood_uncertainty_reg == 2.0 and model.num_samples == 2
+    if algo == "dasp":
+        assert model.policy.dasp_model.is_trained
 
 
-def test_enjoy(workdir: Path, trained: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    zoo(workdir, "enjoy", "--algo", "dasp", "--env", "Hopper-v5", "-f", workdir / "logs", "--no-render", "-n", 300)
+def test_enjoy(workdir: Path, trained: tuple[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    algo, run = trained
+    zoo(workdir, "enjoy", "--algo", algo, "--env", "Hopper-v5", "-f", workdir / "logs" / algo, "--no-render",
+        "-n", 300)  # fmt: skip
     out = capsys.readouterr().out
-    assert f"Loading {trained / 'Hopper-v5.zip'}" in out
+    assert f"Loading {run / 'Hopper-v5.zip'}" in out
     n_episodes = out.count("Episode Reward:")
     assert n_episodes > 0 and f"{n_episodes} Episodes" in out
 
@@ -114,20 +139,22 @@ def test_enjoy(workdir: Path, trained: Path, capsys: pytest.CaptureFixture[str])
 def test_optimize_and_train_a_trial(workdir: Path) -> None:
     storage, logs = workdir / "study.log", workdir / "optimize"
     study_args = ["--storage", storage, "--study-name", "dasp-test"]
-    zoo(workdir, *TRAIN, "-f", logs, "-optimize", *study_args, "--n-trials", 2, "-n", STEPS // 2,
+    zoo(workdir, *train_args("dasp", "-f", logs, "-optimize", *study_args, "--n-trials", 2, "-n", STEPS // 2,
         "--n-evaluations", 1, "--eval-episodes", 2, "--no-optim-plots",
-        "-params", "dataset:'test/hopper/refs-v0'", *TINY)  # fmt: skip
+        "-params", "dataset:'test/hopper/refs-v0'", *TINY_OPTIMIZE))  # fmt: skip
     backend = optuna.storages.journal.JournalFileBackend(str(storage))
     study = optuna.load_study(study_name="dasp-test", storage=optuna.storages.JournalStorage(backend))
     assert [trial.state for trial in study.trials] == [TrialState.COMPLETE] * 2
-    assert set(study.trials[1].params) == {"learning_rate", "dasp_alpha", "state_noise", "n_critics", "dasp_tau"}
+    assert set(study.trials[1].params) == {
+        "learning_rate", "n_critics", "policy_smooth_reg", "q_ood_reg", "dasp_alpha", "dasp_tau"
+    }  # fmt: skip
     assert list((logs / "dasp").glob("report_Hopper-v5_2-trials-*.csv"))
 
     # --trial-id trains with a trial's parameters (through HYPERPARAMS_CONVERTER); here on a dataset without
     # reference scores, so the evaluations hold returns only
-    zoo(workdir, *TRAIN, "-f", logs, *study_args, "--trial-id", 1, "-n", STEPS // 2,
+    zoo(workdir, *train_args("dasp", "-f", logs, *study_args, "--trial-id", 1, "-n", STEPS // 2,
         "--eval-freq", STEPS // 2, "--eval-episodes", 1,
-        "-params", "dataset:'test/hopper/norefs-v0'", *TINY)  # fmt: skip
+        "-params", "dataset:'test/hopper/norefs-v0'", *TINY_OPTIMIZE))  # fmt: skip
     run = logs / "dasp" / "Hopper-v5_2"
     config = yaml.unsafe_load((run / "Hopper-v5" / "config.yml").read_text())
     assert {key: config[key] for key in study.trials[1].params} == study.trials[1].params
@@ -137,9 +164,9 @@ def test_optimize_and_train_a_trial(workdir: Path) -> None:
     assert "normalized_results" not in np.load(run / "evaluations.npz")
 
 
-def manager(tmp_path: Path) -> DASPExperimentManager:
-    """The experiment manager of ``train --algo dasp --env Hopper-v5`` (hyperparameters passed to its hooks)."""
-    return DASPExperimentManager(argparse.Namespace(), ZOO_ALGO, "Hopper-v5", str(tmp_path))
+def manager(tmp_path: Path, algo: str = "dasp") -> OfflineExperimentManager:
+    """The experiment manager of ``train --algo ALGO --env Hopper-v5`` (hyperparameters passed to its hooks)."""
+    return OfflineExperimentManager(argparse.Namespace(), algo, "Hopper-v5", str(tmp_path))
 
 
 def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
@@ -163,9 +190,27 @@ def test_refused_hyperparams(tmp_path: Path, hyperparams: dict, match: str) -> N
         manager(tmp_path)._preprocess_hyperparams(hyperparams)
 
 
-def test_module_entry_point_registers_dasp() -> None:
+def test_preset_key_is_expanded(tmp_path: Path) -> None:
+    hyperparams = {"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "preset": "walker2d-medium", "q_ood_reg": 0.3}
+    kwargs, *_ = manager(tmp_path)._preprocess_hyperparams(dict(hyperparams))
+    assert kwargs["n_critics"] == 7 and kwargs["dasp_alpha"] == 0.0 and kwargs["q_ood_reg"] == 0.3
+    assert "preset" not in kwargs
+    with pytest.raises(ValueError, match="preset='walker2d-medium': SACN has no presets"):
+        manager(tmp_path, "sacn")._preprocess_hyperparams(dict(hyperparams))
+    with pytest.raises(ValueError, match="hopper-mediun"):
+        manager(tmp_path)._preprocess_hyperparams({**hyperparams, "preset": "hopper-mediun"})
+
+
+@pytest.mark.parametrize("budget", ["0", "-5", "ten"])
+def test_nonpositive_budget_refused(budget: str) -> None:
+    with pytest.raises(SystemExit, match=f"-n {budget}: the number of gradient steps must be a positive integer"):
+        main(["train", "--algo", "sacn", "--env", "Hopper-v5", "-n", budget])
+
+
+def test_module_entry_point_registers_the_algorithms() -> None:
     command = [sys.executable, "-m", "sb3_dasp.zoo", "train", "--help"]
     result = subprocess.run(command, capture_output=True, text=True, check=True)
-    assert ",dasp}" in result.stdout and "--study-name" in result.stdout  # in the choices of --algo
+    choices = result.stdout.replace("\n", "").replace(" ", "")
+    assert all(f",{algo}" in choices for algo in ZOO_ALGOS) and "--study-name" in result.stdout
     with pytest.raises(SystemExit, match=r"usage: python -m sb3_dasp.zoo \{train,enjoy\}"):
         main(["plot"])

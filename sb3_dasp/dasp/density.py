@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch as th
 from torch import nn
 
-from sb3_dasp.common import fp32_output
+from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output, kl_diag_normal
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 #: The forward models of :class:`DASPModel`.
 FORWARD_MODELS = ("latent", "residual")
 
@@ -66,13 +64,6 @@ class GaussianHead(nn.Module):
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         mean, log_std = fp32_output(self.out, self.hidden(x)).chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-
-
-def _kl_normal(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_std_q: th.Tensor) -> th.Tensor:
-    """Closed-form ``KL(N(mean_p, std_p^2) || N(mean_q, std_q^2))`` of diagonal Gaussians, summed over dimensions."""
-    var_ratio = th.exp(2 * (log_std_p - log_std_q))
-    mahalanobis = ((mean_p - mean_q) * th.exp(-log_std_q)) ** 2
-    return 0.5 * (var_ratio + mahalanobis - 1.0).sum(-1) + (log_std_q - log_std_p).sum(-1)
 
 
 def _kl_standard_normal(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
@@ -193,7 +184,7 @@ class DASPModel(nn.Module):
             reconstruction=self._nll(reconstruction, next_obs_n),
             forward=self._nll(forward_pred, next_obs_n),
             kl_prior=kl_prior,
-            kl_match=_kl_normal(mean_psi, log_std_psi, mean_theta, log_std_theta),
+            kl_match=kl_diag_normal(mean_psi, log_std_psi, mean_theta, log_std_theta),
             dynamics=th.zeros_like(kl_prior),
         )
 

@@ -11,12 +11,16 @@ from sb3_dasp.datasets.build import (
     subset,
     train_behavior,
 )
-from sb3_dasp.datasets.loading import DatasetNotFoundError, resolve_dataset
+from sb3_dasp.datasets.loading import DatasetIntegrityError, DatasetNotFoundError, resolve_dataset
+from sb3_dasp.datasets.publish import DatasetBusyError, DatasetWriteError
 from sb3_dasp.datasets.recipes import hopper_recipe
 
 __all__ = [
     "D4RL_REF_SCORES",
+    "DatasetBusyError",
+    "DatasetIntegrityError",
     "DatasetNotFoundError",
+    "DatasetWriteError",
     "collect",
     "combine",
     "export_policy",

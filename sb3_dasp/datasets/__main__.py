@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from collections.abc import Sequence
 
 import torch as th
 from minari import MinariDataset
 
 from sb3_dasp.datasets.build import collect, combine, export_policy, mix, replay, subset, train_behavior
+from sb3_dasp.datasets.publish import DatasetBusyError
 from sb3_dasp.datasets.recipes import hopper_recipe
 
 
@@ -62,6 +64,7 @@ def make_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together")
     cmd.add_argument("--seed", type=int, default=0)
     cmd.add_argument("--deterministic", action="store_true", help="deterministic actions (default: sampled)")
+    cmd.add_argument("--chunk-steps", type=int, default=100_000, help="transitions kept in memory between writes")
     cmd.set_defaults(
         func=lambda a: collect(
             a.env_id,
@@ -74,6 +77,7 @@ def make_parser() -> argparse.ArgumentParser:
             a.ref_min_score,
             a.ref_max_score,
             a.force,
+            a.chunk_steps,
         )
     )
 
@@ -130,17 +134,29 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """
-    Run a dataset command; a bad input exits with status 2 and a one-line error.
+    Run a dataset command, with a one-line error and no traceback on failure.
+
+    A bad input (malformed id, existing dataset without ``--force``, missing file, damaged source) exits with
+    status 2; a busy id (another live build of it) or a failed write (disk full, read-only) exits with status 1;
+    Ctrl-C exits with status 130.
+    The clean-up of an earlier interrupted build is reported on stderr (``WARNING: ...``).
 
     :param argv: Command line arguments (default: ``sys.argv[1:]``).
     """
     parser = make_parser()
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
+    logging.basicConfig(format="%(levelname)s: %(message)s")
     try:
         result = args.func(args)
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.exit(2, f"error: {error}\n")
+    except (DatasetBusyError, OSError) as error:
+        parser.exit(1, f"error: {error}\n")
+    except KeyboardInterrupt:  # the build's staging folder is already removed, its lock released
+        target = getattr(args, "dataset_id", None)
+        unchanged = f": {target} was not published (a previous version, if any, is unchanged)" if target else ""
+        parser.exit(130, f"interrupted{unchanged}\n")
     if isinstance(result, MinariDataset):
         print(f"{result.id}: {result.total_episodes} episodes, {result.total_steps} transitions")
     elif isinstance(result, dict):

@@ -1,17 +1,16 @@
 """Build D4RL-style Minari datasets offline: behaviour training, collection, levels and the paper's variations.
 
-Every dataset is written with Minari's own writer (:func:`minari.create_dataset_from_buffers`, then
-:meth:`minari.MinariDataset.update_dataset_from_buffer` chunk by chunk) under ``$MINARI_DATASETS_PATH``, with
-``ref_min_score`` / ``ref_max_score`` for :func:`minari.get_normalized_score` and its provenance in the dataset
-metadata (key ``"provenance"``) and description.
+Every dataset is written with Minari's own storage (:meth:`MinariStorage.new`, then
+:meth:`MinariStorage.update_episodes` chunk by chunk) under ``$MINARI_DATASETS_PATH``, with ``ref_min_score`` /
+``ref_max_score`` for :func:`minari.get_normalized_score` and its provenance in the dataset metadata (key
+``"provenance"``) and description. It is written aside and published only once complete and verified, one build
+of an id at a time (:mod:`sb3_dasp.datasets.publish`): a killed or failed build leaves the previous dataset, or none.
 """
 
 from __future__ import annotations
 
 import csv
-import shutil
 import time
-import warnings
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -22,8 +21,8 @@ import minari
 import numpy as np
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
-from minari.dataset.minari_dataset import parse_dataset_id
-from minari.storage import get_dataset_path
+from minari.dataset.minari_storage import MinariStorage
+from minari.utils import validate_datasets_to_combine
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -33,7 +32,9 @@ from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.sac.policies import Actor
 
+from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.datasets.loading import resolve_dataset
+from sb3_dasp.datasets.publish import StagedDataset, check_new_dataset_id, staged_dataset
 
 #: D4RL's reference returns (random, expert) per environment name, used when none are given.
 D4RL_REF_SCORES: dict[str, tuple[float, float]] = {
@@ -110,9 +111,9 @@ class CheckpointEvalCallback(BaseCallback):
             return
         self.due = False
         stem = self.out_dir / f"{self.prefix}-{self.num_timesteps}"
-        self.model.save(f"{stem}.zip")
+        atomic_save(f"{stem}.zip", self.model.save)  # a killed run leaves whole checkpoints only
         if self.save_replay_buffer:
-            self.model.save_replay_buffer(f"{stem}-replay_buffer.pkl")
+            atomic_save(f"{stem}-replay_buffer.pkl", self.model.save_replay_buffer)
         mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes, deterministic=True)
         with self.csv_path.open("a", newline="") as file:
             csv.writer(file).writerow([self.num_timesteps, f"{mean:.1f}", f"{std:.1f}", int(time.time())])
@@ -176,8 +177,7 @@ def export_policy(checkpoint: str | Path, out_path: str | Path) -> Path:
     :return: ``out_path``.
     """
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    SAC.load(checkpoint, device="cpu").actor.save(out)
+    atomic_save(out, SAC.load(checkpoint, device="cpu").actor.save)
     return out
 
 
@@ -264,34 +264,50 @@ def env_reference_scores(
     return None, None, "none"
 
 
-def check_new_dataset_id(dataset_id: str, force: bool = False, source_ids: Sequence[str] = ()) -> None:
+def new_storage(
+    data_path: str | Path,
+    dataset_id: str,
+    env_id: str,
+    metadata: dict[str, Any],
+    ref_min_score: float | None = None,
+    ref_max_score: float | None = None,
+) -> MinariStorage:
     """
-    Raise a clear error if ``dataset_id`` is malformed, is one of its sources, or names an existing dataset and
-    ``force`` is false.
+    Create an empty HDF5 Minari storage with the metadata :func:`minari.create_dataset_from_buffers` would write.
 
-    :param dataset_id: Minari dataset id, ``<namespace>/<env>/<level>-v<version>``.
-    :param force: Allow an existing dataset to be replaced.
-    :param source_ids: Ids of the datasets the new one is made from.
+    :param data_path: The dataset's ``data`` folder (created; its parent must exist).
+    :param dataset_id: Minari dataset id.
+    :param env_id: Gymnasium environment id of the data, also the evaluation environment.
+    :param metadata: Further metadata: ``algorithm_name``, ``description``, ``provenance``, ...
+    :param ref_min_score: Reference return of a random policy (stored with ``ref_max_score`` only).
+    :param ref_max_score: Reference return of an expert policy (``None``: no reference scores).
+    :return: The storage.
     """
-    parse_dataset_id(dataset_id)
-    if dataset_id in source_ids:
-        raise ValueError(f"Dataset {dataset_id!r} cannot be written over its own source: choose another id.")
-    if get_dataset_path(dataset_id).exists() and not force:
-        raise FileExistsError(
-            f"Dataset {dataset_id!r} already exists at {get_dataset_path(dataset_id)}: "
-            "pass --force (force=True) to replace it, or choose another id."
-        )
+    spec = gym.spec(env_id)
+    storage = MinariStorage.new(data_path, env_spec=spec)
+    scores: dict[str, Any] = {}
+    if ref_max_score is not None:  # the keys minari.get_normalized_score reads, as Minari writes them
+        scores = {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score, "num_episodes_average_score": 100}
+    storage.update_metadata(
+        {
+            "dataset_id": dataset_id,
+            "minari_version": minari.__version__,
+            "eval_env_spec": spec.to_json(),
+            **scores,
+            **metadata,
+        }
+    )
+    return storage
 
 
 class DatasetWriter:
     """
-    Write episodes to a new Minari dataset, flushing them to disk every ``chunk_steps`` transitions.
+    Write episodes to a new Minari dataset in a staging folder, flushing them every ``chunk_steps`` transitions.
 
-    The first flush replaces an existing dataset (checked by :func:`check_new_dataset_id` beforehand) and creates
-    the new one with :func:`minari.create_dataset_from_buffers`; the next ones append with
-    :meth:`minari.MinariDataset.update_dataset_from_buffer`.
+    The first flush creates the storage (:func:`new_storage`), the next ones append with
+    :meth:`MinariStorage.update_episodes`. Publish the dataset with :meth:`StagedDataset.publish` afterwards.
 
-    :param dataset_id: Minari dataset id.
+    :param stage: The staging folder of the dataset (:func:`sb3_dasp.datasets.publish.staged_dataset`).
     :param env_id: Gymnasium environment id of the data (also the evaluation environment).
     :param provenance: Dataset-level metadata stored under the key ``"provenance"``.
     :param description: Description of the dataset.
@@ -303,7 +319,7 @@ class DatasetWriter:
 
     def __init__(
         self,
-        dataset_id: str,
+        stage: StagedDataset,
         env_id: str,
         provenance: dict[str, Any],
         description: str = "",
@@ -312,7 +328,9 @@ class DatasetWriter:
         ref_max_score: float | None = None,
         chunk_steps: int = 100_000,
     ):
-        self.dataset_id = dataset_id
+        if chunk_steps < 1:
+            raise ValueError(f"chunk_steps={chunk_steps} must be at least 1 (transitions buffered before a write).")
+        self.stage = stage
         self.env_id = env_id
         self.provenance = provenance
         self.description = description
@@ -322,7 +340,8 @@ class DatasetWriter:
         self.chunk_steps = chunk_steps
         self.pending: list[EpisodeBuffer] = []
         self.pending_steps = 0
-        self.dataset: MinariDataset | None = None
+        self.written_steps = 0
+        self.storage: MinariStorage | None = None
 
     def add(self, episode: EpisodeBuffer) -> None:
         """
@@ -336,35 +355,30 @@ class DatasetWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Write the pending episodes."""
-        if self.dataset is None:
-            if get_dataset_path(self.dataset_id).exists():
-                shutil.rmtree(get_dataset_path(self.dataset_id))
-            with warnings.catch_warnings():  # Minari's advice to give an author and a code link, for each dataset
-                warnings.filterwarnings("ignore", message="`(code_permalink|author|author_email)` is set to None")
-                self.dataset = minari.create_dataset_from_buffers(
-                    self.dataset_id,
-                    self.pending,
-                    env=self.env_id,
-                    eval_env=self.env_id,
-                    algorithm_name=self.algorithm_name,
-                    ref_min_score=self.ref_min_score,
-                    ref_max_score=self.ref_max_score,
-                    description=self.description,
-                )
-            self.dataset.storage.update_metadata({"provenance": self.provenance})
-        else:
-            self.dataset.update_dataset_from_buffer(self.pending)
+        """Write the pending episodes (creating the storage at the first call)."""
+        if self.storage is None:
+            self.storage = new_storage(
+                self.stage.data_path,
+                self.stage.dataset_id,
+                self.env_id,
+                {"algorithm_name": self.algorithm_name, "description": self.description, "provenance": self.provenance},
+                self.ref_min_score,
+                self.ref_max_score,
+            )
+        if self.pending:
+            self.storage.update_episodes(self.pending)
+        self.written_steps += self.pending_steps
         self.pending, self.pending_steps = [], 0
 
-    def close(self) -> MinariDataset:
+    def close(self, expected_steps: int | None = None) -> MinariDataset:
         """
-        Write the pending episodes and reload the dataset.
+        Write the pending episodes, check the dataset and publish it.
 
+        :param expected_steps: Number of transitions the dataset must hold (default: the number added).
         :return: The dataset, as :func:`minari.load_dataset` loads it.
         """
         self.flush()
-        return minari.load_dataset(self.dataset_id)
+        return self.stage.publish(self.written_steps if expected_steps is None else expected_steps)
 
 
 def _episode(
@@ -439,6 +453,11 @@ def make_collection_envs(env_id: str = "Hopper-v5", n_envs: int = 16) -> gym.vec
     :param n_envs: Number of sub-environments (the batch of one policy forward).
     :return: A ``SyncVectorEnv`` resetting sub-environments in the step that ends their episode.
     """
+    if not hasattr(gym.vector, "AutoresetMode"):  # added in Gymnasium 1.1; 1.0 only resets on the next step
+        raise RuntimeError(
+            f"Collecting needs gymnasium>=1.1 (same-step autoreset of vector envs), found {gym.__version__}: "
+            "pip install 'gymnasium[mujoco]>=1.1'."
+        )
     return gym.make_vec(
         env_id,
         num_envs=n_envs,
@@ -488,38 +507,45 @@ def collect(
             f"size={size} and n_envs={n_envs}: need at least one transition per policy "
             f"({len(policies)}) and one environment."
         )
+    if chunk_steps < 1:
+        raise ValueError(f"chunk_steps={chunk_steps} must be at least 1 (transitions buffered before a write).")
     models = [load_policy(p, env_id) for p in policies]
     ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
     names = [str(p) for p in policies]
-    writer = DatasetWriter(
-        dataset_id,
-        env_id,
-        provenance={
-            "procedure": "collect",
-            "policies": names,
-            "size": size,
-            "n_envs": n_envs,
-            "seed": seed,
-            "deterministic": deterministic,
-            "ref_scores": ref_source,
-        },
-        description=(
-            f"{size} transitions of {env_id} from {', '.join(names)} "
-            f"({'deterministic' if deterministic else 'sampled'} actions, seed {seed}); reference scores: {ref_source}."
-        ),
-        algorithm_name="random" if names == ["random"] else "SB3 SAC",
-        ref_min_score=ref_min,
-        ref_max_score=ref_max,
-        chunk_steps=chunk_steps,
+    provenance = {
+        "procedure": "collect",
+        "policies": names,
+        "size": size,
+        "n_envs": n_envs,
+        "seed": seed,
+        "deterministic": deterministic,
+        "ref_scores": ref_source,
+    }
+    description = (
+        f"{size} transitions of {env_id} from {', '.join(names)} "
+        f"({'deterministic' if deterministic else 'sampled'} actions, seed {seed}); reference scores: {ref_source}."
     )
-    envs = make_collection_envs(env_id, n_envs)
-    set_random_seed(seed)
-    for k, model in enumerate(models):
-        share = size // len(models) + (k < size % len(models))
-        for episode in rollout(envs, model, share, seed=seed + k * n_envs, deterministic=deterministic):
-            writer.add(episode)
-    envs.close()
-    return writer.close()
+    with staged_dataset(dataset_id, force) as stage:  # written aside, published by writer.close() once complete
+        writer = DatasetWriter(
+            stage,
+            env_id,
+            provenance,
+            description,
+            algorithm_name="random" if names == ["random"] else "SB3 SAC",
+            ref_min_score=ref_min,
+            ref_max_score=ref_max,
+            chunk_steps=chunk_steps,
+        )
+        envs = make_collection_envs(env_id, n_envs)
+        set_random_seed(seed)
+        try:
+            for k, model in enumerate(models):
+                share = size // len(models) + (k < size % len(models))
+                for episode in rollout(envs, model, share, seed=seed + k * n_envs, deterministic=deterministic):
+                    writer.add(episode)
+        finally:
+            envs.close()
+        return writer.close(expected_steps=size)
 
 
 def take_transitions(dataset: MinariDataset, n_transitions: int, seed: int = 0) -> Iterator[EpisodeBuffer]:
@@ -552,11 +578,12 @@ def take_transitions(dataset: MinariDataset, n_transitions: int, seed: int = 0) 
 
 
 def _source_writer(
-    sources: Sequence[MinariDataset], dataset_id: str, provenance: dict[str, Any], description: str
+    sources: Sequence[MinariDataset], stage: StagedDataset, provenance: dict[str, Any], description: str
 ) -> DatasetWriter:
+    """A writer of a dataset made from others, with the first one's environment and reference scores."""
     metadata = sources[0].storage.metadata
     return DatasetWriter(
-        dataset_id,
+        stage,
         sources[0].env_spec.id,
         provenance={**provenance, "sources": [source.id for source in sources]},
         description=description,
@@ -607,18 +634,19 @@ def mix(
             )
     if expert.observation_space != random.observation_space or expert.action_space != random.action_space:
         raise ValueError(f"{expert_id} and {random_id} have different spaces: mix datasets of the same environment.")
-    writer = _source_writer(
-        [expert, random],
-        dataset_id,
-        {"procedure": "mix", "random_ratio": random_ratio, "size": size, "n_random": n_random, "seed": seed},
-        f"{size} transitions: {n_random} from {random_id} (ratio {random_ratio}) and {size - n_random} from "
-        f"{expert_id}, whole episodes drawn with seed {seed}.",
-    )
-    for episode in take_transitions(random, n_random, seed):
-        writer.add(episode)
-    for episode in take_transitions(expert, size - n_random, seed):
-        writer.add(episode)
-    return writer.close()
+    with staged_dataset(dataset_id, force, [expert_id, random_id]) as stage:
+        writer = _source_writer(
+            [expert, random],
+            stage,
+            {"procedure": "mix", "random_ratio": random_ratio, "size": size, "n_random": n_random, "seed": seed},
+            f"{size} transitions: {n_random} from {random_id} (ratio {random_ratio}) and {size - n_random} from "
+            f"{expert_id}, whole episodes drawn with seed {seed}.",
+        )
+        for episode in take_transitions(random, n_random, seed):
+            writer.add(episode)
+        for episode in take_transitions(expert, size - n_random, seed):
+            writer.add(episode)
+        return writer.close(expected_steps=size)
 
 
 def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, force: bool = False) -> MinariDataset:
@@ -639,15 +667,16 @@ def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, 
             f"size={size} must be positive and at most the {source.total_steps} transitions of {source_id}: "
             "lower --size or collect a larger dataset."
         )
-    writer = _source_writer(
-        [source],
-        dataset_id,
-        {"procedure": "subset", "size": size, "seed": seed},
-        f"{size} transitions of {source_id}, whole episodes drawn with seed {seed}.",
-    )
-    for episode in take_transitions(source, size, seed):
-        writer.add(episode)
-    return writer.close()
+    with staged_dataset(dataset_id, force, [source_id]) as stage:
+        writer = _source_writer(
+            [source],
+            stage,
+            {"procedure": "subset", "size": size, "seed": seed},
+            f"{size} transitions of {source_id}, whole episodes drawn with seed {seed}.",
+        )
+        for episode in take_transitions(source, size, seed):
+            writer.add(episode)
+        return writer.close(expected_steps=size)
 
 
 def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> MinariDataset:
@@ -663,19 +692,31 @@ def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> 
     """
     check_new_dataset_id(dataset_id, force, source_ids)
     sources = [resolve_dataset(source_id, download=False) for source_id in source_ids]
-    if get_dataset_path(dataset_id).exists():
-        shutil.rmtree(get_dataset_path(dataset_id))
-    dataset = minari.combine_datasets(sources, dataset_id)
+    env_spec = validate_datasets_to_combine(sources)  # what minari.combine_datasets checks
     metadata = sources[0].storage.metadata
-    dataset.storage.update_metadata(
-        {
-            "ref_min_score": metadata.get("ref_min_score"),
-            "ref_max_score": metadata.get("ref_max_score"),
-            "description": f"Concatenation of {', '.join(source_ids)}.",
-            "provenance": {"procedure": "combine", "sources": list(source_ids)},
-        }
-    )
-    return minari.load_dataset(dataset_id)
+    with staged_dataset(dataset_id, force, source_ids) as stage:
+        # minari.combine_datasets, written in the staging folder instead of at the id's place
+        storage = MinariStorage.new(
+            stage.data_path,
+            observation_space=sources[0].observation_space,
+            action_space=sources[0].action_space,
+            env_spec=env_spec,
+            data_format=sources[0].storage.FORMAT,
+        )
+        storage.update_metadata(
+            {
+                "dataset_id": dataset_id,
+                "combined_datasets": list(source_ids),
+                "minari_version": minari.__version__,
+                "ref_min_score": metadata.get("ref_min_score"),
+                "ref_max_score": metadata.get("ref_max_score"),
+                "description": f"Concatenation of {', '.join(source_ids)}.",
+                "provenance": {"procedure": "combine", "sources": list(source_ids)},
+            }
+        )
+        for source in sources:
+            storage.update_from_storage(source.storage)
+        return stage.publish(expected_steps=sum(source.storage.total_steps for source in sources))
 
 
 def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
@@ -742,15 +783,17 @@ def replay(
         raise ValueError(
             f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in (--env)."
         )
-    writer = DatasetWriter(
-        dataset_id,
-        env_id,
-        provenance={"procedure": "replay", "replay_buffer": str(buffer_path), "ref_scores": ref_source},
-        description=f"All {buffer.size()} transitions of the SB3 replay buffer {Path(buffer_path).name} ({env_id}).",
-        algorithm_name="SB3 SAC",
-        ref_min_score=ref_min,
-        ref_max_score=ref_max,
-    )
-    for episode in replay_buffer_episodes(buffer):
-        writer.add(episode)
-    return writer.close()
+    with staged_dataset(dataset_id, force) as stage:
+        writer = DatasetWriter(
+            stage,
+            env_id,
+            provenance={"procedure": "replay", "replay_buffer": str(buffer_path), "ref_scores": ref_source},
+            description=f"All {buffer.size()} transitions of the SB3 replay buffer {Path(buffer_path).name} "
+            f"({env_id}).",
+            algorithm_name="SB3 SAC",
+            ref_min_score=ref_min,
+            ref_max_score=ref_max,
+        )
+        for episode in replay_buffer_episodes(buffer):
+            writer.add(episode)
+        return writer.close(expected_steps=buffer.size())

@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from sb3_dasp.datasets.build import check_new_dataset_id, collect, combine, mix, replay, subset
+from sb3_dasp.datasets.build import collect, combine, mix, replay, subset
+from sb3_dasp.datasets.publish import check_new_dataset_id
 
 #: Checkpoint steps of the Hopper-v5 behaviour run in ``/work/shared/behavior`` (see its README).
 HOPPER_MEDIUM_STEPS = 125_000

@@ -1,45 +1,13 @@
-"""Small torch helpers shared by the DASP model, the policies and the training loop."""
+"""Numeric precision: fp32, or bf16 mixed precision where bf16 matmuls are fast."""
 
 from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Iterator
 
 import torch as th
-from torch import nn
 
 PRECISIONS = ("fp32", "bf16", "auto")
-
-
-@contextlib.contextmanager
-def frozen(*modules: nn.Module) -> Iterator[None]:
-    """Stop gradients to the parameters of ``modules`` inside the block, not to their inputs.
-
-    A loss whose gradient is only wanted for its inputs (the actor's actions through the critics, say) then skips
-    the weight-gradient matmuls of those modules altogether.
-
-    :param modules: modules whose parameters get no gradient inside the block
-    """
-    params = [p for module in modules for p in module.parameters() if p.requires_grad]
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
-
-
-def fp32_output(layer: nn.Module, x: th.Tensor) -> th.Tensor:
-    """Apply an output layer in float32, outside any autocast region (outputs, targets and losses stay fp32).
-
-    :param layer: the output layer
-    :param x: its input, of any floating dtype
-    :return: the float32 output
-    """
-    with th.autocast(device_type=x.device.type, enabled=False):
-        return layer(x.float())
 
 
 @functools.cache

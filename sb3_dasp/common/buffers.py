@@ -12,6 +12,8 @@ from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from sb3_dasp.datasets.loading import DatasetIntegrityError
+
 #: The episode fields the buffer is built from.
 FIELDS = ("observations", "actions", "rewards", "terminations")
 #: The file in which Minari's HDF5 format stores every episode, as groups ``episode_{id}`` with one dataset per field.
@@ -48,10 +50,17 @@ def _episode_fields(dataset: MinariDataset) -> Iterator[tuple[int, dict[str, np.
         for episode in dataset.iterate_episodes():
             yield episode.id, {name: getattr(episode, name) for name in FIELDS}
         return
-    with h5py.File(path, "r") as file:
-        for episode_id in dataset.episode_indices:
-            group = h5py.h5g.open(file.id, f"episode_{episode_id}".encode())
-            yield int(episode_id), {name: _read_hdf5(group, name) for name in FIELDS}
+    episode_id = None
+    try:
+        with h5py.File(path, "r") as file:
+            for episode_id in dataset.episode_indices:
+                group = h5py.h5g.open(file.id, f"episode_{episode_id}".encode())
+                yield int(episode_id), {name: _read_hdf5(group, name) for name in FIELDS}
+    except (OSError, KeyError, RuntimeError, ValueError) as error:
+        raise DatasetIntegrityError(
+            f"Dataset {dataset.id!r}: cannot read {path} (episode {episode_id}: {error}): the file is damaged or "
+            "incomplete; build the dataset again (with --force) or download it again"
+        ) from error
 
 
 class OfflineReplayBuffer(ReplayBuffer):
@@ -115,7 +124,10 @@ class OfflineReplayBuffer(ReplayBuffer):
             episode_ids.append(episode_id)
             pos = end
         if pos != n_transitions:
-            raise ValueError(f"Dataset {dataset.id!r} reports {n_transitions} steps but its episodes hold {pos}.")
+            raise DatasetIntegrityError(
+                f"Dataset {dataset.id!r} reports {n_transitions} steps but its episodes hold {pos}: it is incomplete; "
+                "build it again (with --force)"
+            )
         for name, values in (
             ("observations", buffer.observations),
             ("observations", buffer.next_observations),

@@ -1,0 +1,380 @@
+"""OfflineSAC: the offline base of every algorithm of the package (the dataset, its buffer, gradient-step learning)."""
+
+from __future__ import annotations
+
+import io
+import json
+import pathlib
+import zipfile
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+from gymnasium import spaces
+from minari import MinariDataset
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+
+from sb3_dasp.common.atomic import atomic_save
+from sb3_dasp.common.buffers import OfflineReplayBuffer
+from sb3_dasp.common.policies import MlpPolicy, OfflineSACPolicy
+from sb3_dasp.common.precision import PRECISIONS, resolve_precision
+from sb3_dasp.common.validation import check_ent_coef, check_number
+from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
+
+SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
+
+#: Gradient steps between two checks for non-finite losses when ``learn()`` writes no logs.
+FINITE_CHECK_INTERVAL = 1000
+
+
+class NonFiniteTrainingError(RuntimeError):
+    """Training produced a NaN or infinite loss or statistic."""
+
+
+class OfflineSAC(SAC):
+    """
+    The offline base of the package's algorithms: a subclass of SB3's ``SAC`` trained on a Minari dataset.
+
+    ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the environment, which
+    serves for the spaces and for evaluation. Subclasses define ``train()``.
+
+    :param policy: the policy model (``"MlpPolicy"`` or an :class:`~sb3_dasp.common.policies.OfflineSACPolicy`
+        subclass)
+    :param env: the environment, for evaluation and spaces; None recovers it from the dataset
+    :param dataset: a Minari dataset id, a ``MinariDataset``, or None (when loading)
+    :param learning_rate: learning rate of actor, critics and entropy coefficient (a constant or a schedule of
+        the remaining progress)
+    :param batch_size: minibatch size of each gradient step
+    :param tau: soft update coefficient of the target critics, in (0, 1]
+    :param gamma: discount factor, in [0, 1]
+    :param ent_coef: entropy coefficient, or ``"auto"`` (``"auto_0.1"``: learned from 0.1) to learn it as in SAC
+    :param target_update_interval: gradient steps between target updates
+    :param target_entropy: target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
+    :param n_critics: number of critics in the ensemble
+    :param normalize_observations: normalise observations of actor and critics with the dataset's mean and std
+        (saved with the model, applied to raw env observations at prediction)
+    :param precision: ``"auto"`` (bf16 where it is fast: AMX CPUs and bf16 GPUs; fp32 elsewhere), ``"fp32"`` or
+        ``"bf16"`` (bf16 matmuls; fp32 weights, optimiser state, output layers, targets and losses)
+    :param download: download a dataset id that is not stored locally from Minari's remote
+    :param stats_window_size: window size of the rollout logging
+    :param tensorboard_log: log location for tensorboard (None: no logging)
+    :param policy_kwargs: additional arguments for the policy
+    :param verbose: 0 no output, 1 info, 2 debug
+    :param seed: seed of the pseudo random generators
+    :param device: device (cpu, cuda, ...) of the networks; ``"auto"`` uses the GPU when there is one
+    :param _init_setup_model: whether to build the networks at creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: OfflineSACPolicy
+    replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[OfflineSACPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        dataset: str | MinariDataset | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        n_critics: int = 10,
+        normalize_observations: bool = False,
+        precision: str = "auto",
+        download: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if not callable(learning_rate):
+            check_number("learning_rate", learning_rate, 0.0, low_open=True)
+        check_number("batch_size", batch_size, 1, integer=True)
+        check_number("tau", tau, 0.0, 1.0, low_open=True)
+        check_number("gamma", gamma, 0.0, 1.0)
+        check_ent_coef(ent_coef)
+        check_number("target_update_interval", target_update_interval, 1, integer=True)
+        if target_entropy != "auto":
+            check_number("target_entropy", target_entropy)
+        check_number("n_critics", n_critics, 1, integer=True)
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision={precision!r} is not one of {PRECISIONS}")
+        policy_kwargs = dict(policy_kwargs or {})
+        if policy_kwargs.setdefault("n_critics", n_critics) != n_critics:
+            raise ValueError(
+                f"n_critics={n_critics} disagrees with policy_kwargs['n_critics']="
+                f"{policy_kwargs['n_critics']}: pass it once"
+            )
+        name = type(self).__name__
+        if env is not None and not isinstance(env, str) and not isinstance(env.action_space, spaces.Box):
+            raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
+        self._dataset = None if dataset is None else resolve_dataset(dataset, download=download)
+        if self._dataset is not None:
+            check_spaces(self._dataset)
+            if env is None:
+                env = recover_env(self._dataset)
+                if env is None:
+                    raise ValueError(f"Dataset {self._dataset.id!r} stores no environment spec: pass env=...")
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=1,  # SB3's online buffer is replaced by the offline one
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.algorithm = type(self).__name__  # saved, so that load() can tell the algorithms' zips apart
+        #: Id of the dataset the model was last trained on (saved; the data itself is not)
+        self.dataset_id = None if self._dataset is None else self._dataset.id
+        self.n_critics = n_critics
+        self.normalize_observations = normalize_observations
+        self.precision = precision
+        self._train_stats: dict[str, th.Tensor] = {}
+        if self._dataset is not None:
+            check_env_matches(self._dataset, self.observation_space, self.action_space)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._precision = resolve_precision(self.precision, self.device)
+        self.replay_buffer = None
+        if self._dataset is not None:
+            self._fill_buffer(self._dataset)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_dataset", "_train_stats"]
+
+    def _fill_buffer(self, dataset: MinariDataset) -> None:
+        """Load the dataset into the offline buffer; a fresh model also takes its normalisation statistics."""
+        self.replay_buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)
+        if self.batch_size > self.replay_buffer.size():
+            raise ValueError(
+                f"batch_size={self.batch_size} is larger than dataset {dataset.id!r} "
+                f"({self.replay_buffer.size()} transitions): pass a smaller batch_size"
+            )
+        if self.normalize_observations and self.num_timesteps == 0:
+            self.policy.set_observation_stats(*self.replay_buffer.observation_stats())
+
+    def set_dataset(self, dataset: str | MinariDataset, download: bool = True) -> None:
+        """Train on this dataset (to continue training a loaded model, say).
+
+        :param dataset: a Minari dataset id or a ``MinariDataset``
+        :param download: download the id when it is not stored locally
+        """
+        resolved = resolve_dataset(dataset, download=download)
+        check_spaces(resolved)
+        check_env_matches(resolved, self.observation_space, self.action_space)
+        if self.env is None:
+            env = recover_env(resolved)
+            if env is not None:
+                self.set_env(env)
+        self._dataset = resolved
+        self.dataset_id = resolved.id
+        self._fill_buffer(resolved)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfOfflineSAC],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        dataset: str | MinariDataset | None = None,
+        **kwargs: Any,
+    ) -> SelfOfflineSAC:
+        """Load a saved model; with ``dataset`` it can continue training on it.
+
+        :param path: path of the saved zip
+        :param env: environment (optional: the saved spaces are checked against it)
+        :param device: device to load the networks on
+        :param custom_objects: objects to replace on load (see SB3's ``BaseAlgorithm.load``)
+        :param print_system_info: print the system info of the saving and the loading machine
+        :param force_reset: reset the env before training
+        :param dataset: a Minari dataset id or ``MinariDataset`` to continue training on (None: predict only)
+        :param kwargs: attributes to change on load
+        :return: the model
+        """
+        cls._check_zip(path)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if dataset is not None:
+            model.set_dataset(dataset)
+        return model
+
+    @classmethod
+    def _check_zip(cls, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Refuse a zip that is not a saved model of this algorithm, naming the file and what it holds.
+
+        :param path: the zip (a file object is left to SB3)
+        """
+        if isinstance(path, io.IOBase):
+            return
+        file = pathlib.Path(path)
+        file = file if file.suffix or file.exists() else file.with_suffix(".zip")
+        try:
+            with zipfile.ZipFile(file) as archive:
+                data = json.loads(archive.read("data"))
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+            raise ValueError(
+                f"{file} is not a saved SB3 model ({error}): give the zip that model.save() wrote"
+            ) from None
+        algorithm = data.get("algorithm")
+        if algorithm != cls.__name__:
+            found = f"a {algorithm} model" if isinstance(algorithm, str) else "not a model of sb3_dasp (an SB3 zip?)"
+            hint = f"load it with {algorithm}.load" if isinstance(algorithm, str) else "load it with its own class"
+            raise ValueError(f"{file} is {found}, not a {cls.__name__} model: {hint}")
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model as SB3 does, atomically: the zip is written aside and renamed over ``path`` when complete,
+        so an interrupted or failed save leaves the previous file intact. A model whose parameters hold NaN or
+        inf is refused.
+
+        :param path: where to save (``.zip`` is added to a path without suffix), or a file object
+        :param exclude: attributes not to save, besides the default ones
+        :param include: attributes to save that are excluded by default
+        :raises NonFiniteTrainingError: when a parameter is not finite
+        :raises sb3_dasp.common.atomic.AtomicWriteError: when the file cannot be written
+        """
+        bad = [name for name, value in self.policy.named_parameters() if not bool(th.isfinite(value).all())]
+        if bad:
+            raise NonFiniteTrainingError(
+                f"Not saving {path}: the parameters {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} hold NaN or "
+                "inf (training diverged; see the error learn() raised)"
+            )
+        atomic_save(path, lambda file: super(OfflineSAC, self).save(file, exclude, include), default_suffix="zip")
+
+    def learn(  # type: ignore[override]
+        self: SelfOfflineSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int | None = 1000,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOfflineSAC:
+        """Train offline for ``total_timesteps`` gradient steps; the environment is never stepped.
+
+        ``num_timesteps`` counts gradient steps, so schedules, callbacks (``EvalCallback``,
+        ``CheckpointCallback``, ...), the progress bar and the logger work as with online SAC.
+
+        :param total_timesteps: number of gradient steps
+        :param callback: callback(s) called after every gradient step
+        :param log_interval: gradient steps between two logger dumps (None: no dumps)
+        :param tb_log_name: name of the tensorboard run (None: the algorithm's class name)
+        :param reset_num_timesteps: whether to reset the step counter (False continues a previous ``learn``)
+        :param progress_bar: display a progress bar (tqdm and rich)
+        :return: the trained model
+        """
+        if self.replay_buffer is None:
+            name = type(self).__name__
+            raise ValueError(
+                f"This model has no dataset: pass dataset=... to {name}(...), {name}.load(...) or set_dataset()"
+            )
+        if log_interval is not None and log_interval < 1:
+            raise ValueError(f"log_interval={log_interval} must be >= 1 (or None for no logger dumps)")
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        self._before_training(progress_bar)
+        check_interval = log_interval or FINITE_CHECK_INTERVAL
+        while self.num_timesteps < total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            self.num_timesteps += 1
+            self.train(gradient_steps=1, batch_size=self.batch_size)
+            if self.num_timesteps % check_interval == 0:
+                self.check_finite()
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval is not None and self.num_timesteps % log_interval == 0:
+                self.dump_logs()
+        self.check_finite()
+        callback.on_training_end()
+        return self
+
+    def check_finite(self) -> None:
+        """Raise if the last gradient step's losses or statistics hold a NaN or an infinity.
+
+        ``learn()`` calls it at every logger interval (every :data:`FINITE_CHECK_INTERVAL` steps without logs) and
+        before returning. The model is left as it is, and ``save()`` refuses a model whose parameters are not
+        finite, so a diverged run never overwrites a good checkpoint.
+
+        :raises NonFiniteTrainingError: naming the gradient step, the non-finite terms (in the order they are
+            computed) and likely causes
+        """
+        if not self._train_stats:
+            return
+        names = list(self._train_stats)
+        values = th.stack([value.detach().float().reshape(()) for value in self._train_stats.values()])
+        finite = th.isfinite(values)
+        if bool(finite.all()):
+            return
+        bad = ", ".join(f"train/{names[i]} = {values[i].item()}" for i in (~finite).nonzero().flatten().tolist())
+        rewards = "" if self.replay_buffer is None else f" (the dataset's rewards reach {self._reward_scale():.3g})"
+        raise NonFiniteTrainingError(
+            f"Gradient step {self.num_timesteps}: {bad}. Likely causes: the reward scale{rewards}: rescale the "
+            f"rewards; or a hyperparameter too large for it (learning_rate={self.learning_rate}, tau={self.tau}, "
+            "or a term's weight or radius)"
+        )
+
+    def _reward_scale(self) -> float:
+        """The largest absolute reward of the dataset."""
+        assert self.replay_buffer is not None
+        return float(abs(self.replay_buffer.rewards[: self.replay_buffer.size()]).max())
+
+    def _before_training(self, progress_bar: bool) -> None:
+        """Work to do once at the start of ``learn()``, before the first gradient step (none here).
+
+        :param progress_bar: whether ``learn()`` displays a progress bar
+        """
+
+    def dump_logs(self) -> None:
+        """Record the last gradient step's statistics (``train/...``), then write the logs."""
+        for name, value in self._train_stats.items():
+            self.logger.record(f"train/{name}", value.item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        super().dump_logs()
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if self.env is None:
+            raise ValueError(
+                f"{type(self).__name__} needs an env for its callbacks and spaces: pass env=... or a dataset with "
+                "an env spec"
+            )
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)

@@ -1,0 +1,197 @@
+"""The offline SAC policy of every algorithm of the package: SB3's squashed-Gaussian SAC actor and a vectorised
+critic ensemble, with dataset-statistics observation normalisation."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch import nn
+
+from sb3_dasp.common.ensemble import VectorizedCritic
+from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
+
+#: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
+DEFAULT_NET_ARCH = [256, 256, 256]
+
+
+class NormalizedFlattenExtractor(FlattenExtractor):
+    """Flatten, then normalise observations with fixed dataset statistics (identity until they are set).
+
+    The statistics are buffers, so they travel in the saved policy and a loaded policy normalises raw env
+    observations exactly as during training.
+
+    :param observation_space: the observation space
+    """
+
+    def __init__(self, observation_space: spaces.Space):
+        super().__init__(observation_space)
+        self.register_buffer("obs_mean", th.zeros(self.features_dim))
+        self.register_buffer("obs_std", th.ones(self.features_dim))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return (self.flatten(observations) - self.obs_mean) / self.obs_std
+
+
+class ActorSample(NamedTuple):
+    """Reparametrised actions of the actor at a batch of states, with their pre-tanh Gaussian.
+
+    :param actions: ``tanh(mean + std * noise)``, in [-1, 1]
+    :param log_prob: their log-probability, shape (batch,)
+    :param mean: mean of the pre-tanh Gaussian
+    :param log_std: its log standard deviation
+    """
+
+    actions: th.Tensor
+    log_prob: th.Tensor
+    mean: th.Tensor
+    log_std: th.Tensor
+
+
+class OfflineActor(Actor):
+    """SB3's SAC actor whose output heads run in float32 under mixed precision, and whose training-time sampling
+    computes SB3's squashed Gaussian directly."""
+
+    def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        if self.use_sde:
+            return super().get_action_dist_params(obs)
+        latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
+        log_std = th.clamp(fp32_output(self.log_std, latent_pi), -20, 2)  # SB3's LOG_STD_MIN, LOG_STD_MAX
+        return fp32_output(self.mu, latent_pi), log_std, {}
+
+    def squash(self, mean: th.Tensor, log_std: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Reparametrised actions ``tanh(mean + std * noise)`` of a pre-tanh Gaussian and their log-probability,
+        as SB3's ``SquashedDiagGaussianDistribution`` gives them (same noise draw, same tanh correction and
+        epsilon).
+
+        SB3 goes through a validated ``torch.distributions.Normal`` and recovers the noise as
+        ``(u - mean) / std`` for the log-density; here the noise enters it directly. That is the same value up to
+        rounding, in fewer operators and without the distribution's argument checks.
+
+        :param mean: mean of the pre-tanh Gaussian
+        :param log_std: its log standard deviation
+        :return: actions in [-1, 1] and their log-probability, shape (batch,)
+        """
+        noise = th.randn_like(mean)
+        actions = th.tanh(mean + th.exp(log_std) * noise)
+        log_prob = (
+            -0.5 * noise.square() - log_std - HALF_LOG_2PI - th.log(1 - actions.square() + self.action_dist.epsilon)
+        )
+        return actions, log_prob.sum(dim=-1)
+
+    def sample(self, obs: th.Tensor) -> ActorSample:
+        """Reparametrised actions at ``obs``, their log-probability and the Gaussian they were drawn from.
+
+        :param obs: observations
+        :return: the sample
+        """
+        mean, log_std, _ = self.get_action_dist_params(obs)
+        return ActorSample(*self.squash(mean, log_std), mean, log_std)
+
+    def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        if self.use_sde:
+            return super().action_log_prob(obs)
+        mean, log_std, _ = self.get_action_dist_params(obs)
+        return self.squash(mean, log_std)
+
+
+class OfflineSACPolicy(SACPolicy):
+    """
+    Policy of the offline SAC algorithms: SB3's SAC actor and a vectorised ensemble of ``n_critics`` Q-networks
+    (targets and actor take the min over members).
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param lr_schedule: learning rate schedule (could be constant)
+    :param net_arch: hidden layers of actor and critics (None: three of 256, as in the RORL and DASP code)
+    :param activation_fn: activation function
+    :param use_sde: whether to use generalised state-dependent exploration
+    :param log_std_init: initial log std (gSDE only)
+    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only)
+    :param clip_mean: clip the mean output when using gSDE
+    :param features_extractor_class: features extractor (default: flatten and normalise with dataset statistics)
+    :param features_extractor_kwargs: keyword arguments of the features extractor
+    :param normalize_images: whether to divide images by 255
+    :param optimizer_class: optimizer of actor and critics
+    :param optimizer_kwargs: its keyword arguments besides the learning rate (default: fused Adam)
+    :param n_critics: number of critics in the ensemble
+    :param share_features_extractor: whether actor and critics share the features extractor
+    """
+
+    critic: VectorizedCritic
+    critic_target: VectorizedCritic
+    actor: OfflineActor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = NormalizedFlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 10,
+        share_features_extractor: bool = False,
+    ):
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            optimizer_kwargs = {"fused": True}
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            activation_fn=activation_fn,
+            use_sde=use_sde,
+            log_std_init=log_std_init,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            share_features_extractor=share_features_extractor,
+        )
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> OfflineActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return OfflineActor(**actor_kwargs).to(self.device)
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> VectorizedCritic:  # type: ignore[override]
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return VectorizedCritic(**critic_kwargs).to(self.device)
+
+    def set_observation_stats(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Normalise the observations of actor and critics with these statistics (dataset mean and std).
+
+        :param mean: per-dimension mean
+        :param std: per-dimension standard deviation, positive
+        """
+        for module in self.modules():
+            if isinstance(module, NormalizedFlattenExtractor):
+                module.obs_mean.copy_(th.as_tensor(mean, dtype=th.float32))
+                module.obs_std.copy_(th.as_tensor(std, dtype=th.float32))
+
+    def observation_scale(self) -> th.Tensor:
+        """The per-dimension state std the actor's inputs are normalised with (ones without normalisation)."""
+        extractor = self.actor.features_extractor
+        if isinstance(extractor, NormalizedFlattenExtractor):
+            return extractor.obs_std
+        return th.ones(1, device=self.device)
+
+
+MlpPolicy = OfflineSACPolicy

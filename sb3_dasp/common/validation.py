@@ -1,0 +1,69 @@
+"""Checks of constructor arguments: a bad value is refused at construction, with its name and the allowed range."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+
+def check_number(
+    name: str,
+    value: Any,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    integer: bool = False,
+) -> None:
+    """Refuse a value that is not a finite number in ``[low, high]`` (``(low, high]`` with ``low_open``).
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :param low: the smallest allowed value (None: no bound)
+    :param high: the largest allowed value (None: no bound)
+    :param low_open: exclude ``low`` itself
+    :param integer: require an integer
+    :raises ValueError: naming the argument, its value and the allowed range
+    """
+    kind = "an integer" if integer else "a number"
+    numeric = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not numeric or not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
+    if (low is not None and (value < low or (low_open and value == low))) or (high is not None and value > high):
+        raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
+
+
+def _range(low: float | None, high: float | None, low_open: bool) -> str:
+    if low is None and high is None:
+        return " (finite)"
+    if high is None:
+        return f" {'>' if low_open else '>='} {low}"
+    if low is None:
+        return f" <= {high}"
+    return f" in {'(' if low_open else '['}{low}, {high}]"
+
+
+def check_ent_coef(ent_coef: Any) -> None:
+    """Refuse an entropy coefficient that is neither a number >= 0 (0: no entropy bonus) nor ``"auto"`` /
+    ``"auto_<positive initial value>"``.
+
+    :param ent_coef: the entropy coefficient argument
+    :raises ValueError: naming the value and the accepted forms
+    """
+    message = f"ent_coef={ent_coef!r} must be a number >= 0, 'auto' or 'auto_<initial value>' (e.g. 'auto_0.1')"
+    if isinstance(ent_coef, str):
+        if ent_coef == "auto":
+            return
+        if not ent_coef.startswith("auto_"):
+            raise ValueError(message)
+        try:
+            initial = float(ent_coef[len("auto_") :])
+        except ValueError:
+            raise ValueError(message) from None
+        if not (math.isfinite(initial) and initial > 0):
+            raise ValueError(message)
+        return
+    try:
+        check_number("ent_coef", ent_coef, 0.0)
+    except ValueError:
+        raise ValueError(message) from None

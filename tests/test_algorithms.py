@@ -1,0 +1,292 @@
+"""Conformance of every algorithm of the package (SACN, EDAC, RORL, DASP): offline learning, seeding, save/load,
+policy-only load, SB3's machinery, and the arguments each refuses."""
+
+from __future__ import annotations
+
+import csv
+import json
+import zipfile
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
+from sb3_dasp.common.precision import resolve_precision
+
+#: Tiny settings of each algorithm (two perturbations per state for the RORL terms).
+SMALL: dict[str, Any] = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+ALGOS: dict[type[OfflineSAC], dict[str, Any]] = {
+    SACN: SMALL,
+    EDAC: SMALL,
+    RORL: {**SMALL, "num_samples": 2},
+    DASP: {**SMALL, "num_samples": 2, "dasp_pretrain_steps": 20},
+}
+algos = pytest.mark.parametrize("algo", list(ALGOS), ids=lambda algo: algo.__name__)
+
+
+class StepCounter(gym.Wrapper):
+    """Counts env.step calls."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.n_steps = 0
+
+    def step(self, action):
+        self.n_steps += 1
+        return super().step(action)
+
+
+def flat_params(module: th.nn.Module) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in module.parameters()])
+
+
+def make(algo: type[OfflineSAC], dataset: Any, **kwargs: Any) -> OfflineSAC:
+    return algo("MlpPolicy", dataset=dataset, **{**ALGOS[algo], **kwargs})
+
+
+@algos
+def test_learn_is_offline_and_changes_the_policy(algo, hopper_dataset):
+    env = StepCounter(gym.make("Hopper-v5"))
+    model = algo("MlpPolicy", env, dataset=hopper_dataset, **ALGOS[algo])
+    before = flat_params(model.actor).clone(), flat_params(model.critic).clone()
+    model.learn(30)
+    assert env.n_steps == 0
+    assert model.num_timesteps == 30 and model._n_updates == 30
+    assert not th.equal(before[0], flat_params(model.actor)) and not th.equal(before[1], flat_params(model.critic))
+    assert all(th.isfinite(value) for value in model._train_stats.values())
+
+
+@algos
+def test_env_is_recovered_from_the_dataset(algo, hopper_dataset):
+    model = make(algo, "test/hopper/random-v0")
+    assert model.get_env() is not None
+    assert model.observation_space.shape == hopper_dataset.observation_space.shape
+
+
+@algos
+def test_same_seed_same_numbers(algo, hopper_dataset):
+    params = []
+    for _ in range(2):
+        model = make(algo, hopper_dataset)
+        model.learn(20)
+        params.append(flat_params(model.policy))
+    assert th.equal(*params)
+    other = make(algo, hopper_dataset, seed=1)
+    other.learn(20)
+    assert not th.equal(params[0], flat_params(other.policy))
+
+
+@algos
+def test_learn_twice_continues(algo, hopper_dataset):
+    model = make(algo, hopper_dataset)
+    model.learn(10)
+    model.learn(10, reset_num_timesteps=False)
+    assert model.num_timesteps == 20 and model._n_updates == 20
+
+
+@algos
+def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_path):
+    model = make(algo, hopper_dataset, learning_rate=LinearSchedule(1e-3, 1e-4, 1.0))
+    model.set_logger(configure(str(tmp_path / "log"), ["csv", "tensorboard"]))
+    eval_cb = EvalCallback(gym.make("Hopper-v5"), eval_freq=10, n_eval_episodes=1, log_path=str(tmp_path / "eval"))
+    ckpt_cb = CheckpointCallback(save_freq=10, save_path=str(tmp_path / "ckpt"))
+    model.learn(20, callback=[eval_cb, ckpt_cb], log_interval=10, progress_bar=True)
+    assert np.load(tmp_path / "eval" / "evaluations.npz")["timesteps"].tolist() == [10, 20]
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["rl_model_10_steps.zip", "rl_model_20_steps.zip"]
+    with open(tmp_path / "log" / "progress.csv") as progress:
+        columns = set(next(csv.reader(progress)))
+    assert {"train/critic_loss", "train/actor_loss", "train/td_loss", "train/policy_loss", "time/fps"} <= columns
+    assert list(tmp_path.glob("log/events.out.tfevents*"))
+    assert model.actor.optimizer.param_groups[0]["lr"] < 1e-3
+
+
+@algos
+def test_save_load_round_trip(algo, hopper_dataset, tmp_path):
+    model = make(algo, hopper_dataset, normalize_observations=True)
+    model.learn(20)
+    model.save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        assert "_dataset" not in archive.read("data").decode()
+        files = set(archive.namelist())
+    # the DASP model (and its optimizer) travels in DASP's zip only
+    assert ("policy.dasp_model.optimizer.pth" in files) == (algo is DASP)
+    obs = np.stack([hopper_dataset[0].observations[i] for i in range(5)])
+    loaded = algo.load(tmp_path / "model")
+    assert type(loaded) is algo and loaded.replay_buffer is None and loaded.dataset_id == hopper_dataset.id
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name
+    assert not any("dasp_model" in name for name in loaded.policy.state_dict()) or algo is DASP
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    for name in ("n_critics", "gamma", "tau", "batch_size"):
+        assert getattr(loaded, name) == getattr(model, name)
+    with pytest.raises(ValueError, match="no dataset"):
+        loaded.learn(10)
+    resumed = algo.load(tmp_path / "model", dataset=hopper_dataset)
+    resumed.learn(10, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 30
+
+
+@algos
+def test_saved_arguments_are_restored(algo, hopper_dataset, tmp_path):
+    own = {EDAC: {"eta": 0.5}, RORL: {"q_ood_reg": 0.25}, DASP: {"dasp_alpha": 3.0, "q_ood_reg": 0.25}}.get(algo, {})
+    model = make(algo, hopper_dataset, **own)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model")
+    for name, value in own.items():
+        assert getattr(loaded, name) == value
+    data = json.loads(zipfile.ZipFile(tmp_path / "model.zip").read("data"))
+    assert all(name in data for name in own)
+
+
+@algos
+def test_normalized_observations_are_saved_and_used(algo, hopper_dataset):
+    model = make(algo, hopper_dataset, normalize_observations=True)
+    mean, std = model.replay_buffer.observation_stats()
+    extractor = model.actor.features_extractor
+    np.testing.assert_allclose(extractor.obs_mean.numpy(), mean)
+    np.testing.assert_allclose(extractor.obs_std.numpy(), std)
+    assert th.equal(model.critic.features_extractor.obs_mean, extractor.obs_mean)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16", "auto"])
+@pytest.mark.parametrize("algo", [EDAC, DASP], ids=lambda algo: algo.__name__)
+def test_precisions_train(algo, hopper_dataset, precision):
+    model = make(algo, hopper_dataset, precision=precision)
+    assert model._precision == resolve_precision(precision, model.device)
+    model.learn(10)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+    assert all(p.dtype == th.float32 for p in model.policy.parameters())
+
+
+#: Arguments every algorithm refuses at construction, with a part of the message.
+BAD_COMMON = [
+    (dict(batch_size=0), "batch_size=0"),
+    (dict(gamma=2.0), "gamma=2.0"),
+    (dict(gamma=-1.0), "gamma=-1.0"),
+    (dict(tau=-1.0), "tau=-1.0"),
+    (dict(tau=5.0), "tau=5.0"),
+    (dict(tau=0.0), "tau=0.0"),
+    (dict(ent_coef=-1.0), "ent_coef=-1.0"),
+    (dict(ent_coef="auto_-1"), "ent_coef='auto_-1'"),
+    (dict(ent_coef="fixed"), "ent_coef='fixed'"),
+    (dict(learning_rate=float("nan")), "learning_rate=nan"),
+    (dict(target_update_interval=0), "target_update_interval=0"),
+    (dict(n_critics=0), "n_critics=0"),
+    (dict(n_critics=3, policy_kwargs=dict(n_critics=4)), "n_critics=3 disagrees"),
+    (dict(precision="fp8"), "precision='fp8'"),
+    (dict(batch_size=100_000), "batch_size=100000 is larger than dataset"),
+]
+#: Arguments of the RORL terms each algorithm from RORL on refuses.
+BAD_RORL = [
+    (dict(num_samples=0), "num_samples=0"),
+    (dict(policy_smooth_eps=-0.1), "policy_smooth_eps=-0.1"),
+    (dict(q_smooth_reg=-1.0), "q_smooth_reg=-1.0"),
+    (dict(q_smooth_tau=1.5), "q_smooth_tau=1.5"),
+    (dict(q_ood_eps=float("inf")), "q_ood_eps=inf"),
+    (dict(q_ood_uncertainty_decay=-1e-6), "q_ood_uncertainty_decay=-1e-06"),
+    (dict(q_ood_uncertainty_reg=1.0, q_ood_uncertainty_reg_min=2.0), "q_ood_uncertainty_reg_min=2.0 is above"),
+]
+BAD = {
+    SACN: BAD_COMMON,
+    EDAC: [*BAD_COMMON, (dict(eta=-1.0), "eta=-1.0"), (dict(n_critics=1), "n_critics=1 must be >= 2")],
+    RORL: [*BAD_COMMON, *BAD_RORL],
+    DASP: [
+        *BAD_COMMON,
+        *BAD_RORL,
+        (dict(dasp_alpha=-1.0), "dasp_alpha=-1.0"),
+        (dict(dasp_alpha=float("nan")), "dasp_alpha=nan"),
+        (dict(dasp_critic_lambda=-1.0), "dasp_critic_lambda=-1.0"),
+        (dict(dasp_tau="median"), "dasp_tau='median'"),
+        (dict(dasp_tau=float("nan")), "dasp_tau=nan"),
+        (dict(dasp_pretrain_steps=-5), "dasp_pretrain_steps=-5"),
+    ],
+}
+
+
+@pytest.mark.parametrize(
+    ("algo", "kwargs", "match"),
+    [(algo, kwargs, match) for algo, cases in BAD.items() for kwargs, match in cases],
+    ids=lambda value: value.__name__ if isinstance(value, type) else None,
+)
+def test_bad_arguments(algo, hopper_dataset, kwargs, match):
+    with pytest.raises(ValueError, match=match.replace("(", r"\(").replace("[", r"\[")):
+        algo("MlpPolicy", dataset=hopper_dataset, **{**SMALL, **kwargs})
+
+
+@algos
+def test_nonfinite_training_stops_learn_and_save(algo, hopper_dataset, tmp_path):
+    model = make(algo, hopper_dataset)
+    model.save(tmp_path / "good")
+    model.replay_buffer.rewards[:] = np.nan  # injected: the dataset itself refuses NaN rewards at loading
+    with pytest.raises(NonFiniteTrainingError, match=r"Gradient step 7: train/\w+ = nan.*reward scale"):
+        model.learn(7, log_interval=None)
+    with pytest.raises(NonFiniteTrainingError, match="Not saving .*hold NaN or inf"):
+        model.save(tmp_path / "good")
+    assert th.equal(flat_params(algo.load(tmp_path / "good").policy), flat_params(make(algo, hopper_dataset).policy))
+
+
+def test_huge_rewards_are_caught_at_the_log_interval(hopper_dataset):
+    model = make(SACN, hopper_dataset)
+    model.replay_buffer.rewards *= 1e38
+    match = r"Gradient step 5: .*train/td_loss = (nan|inf).*rewards reach \d\.\d+e\+38"
+    with pytest.raises(NonFiniteTrainingError, match=match):
+        model.learn(20, log_interval=5)
+
+
+@algos
+def test_other_zips_are_refused(algo, hopper_dataset, tmp_path):
+    other = SACN if algo is not SACN else EDAC
+    make(other, hopper_dataset).save(tmp_path / "other")
+    with pytest.raises(ValueError, match=f"other.zip is a {other.__name__} model, not a {algo.__name__} model"):
+        algo.load(tmp_path / "other")
+    SAC("MlpPolicy", "Pendulum-v1").save(tmp_path / "sb3")
+    with pytest.raises(ValueError, match=r"sb3.zip is not a model of sb3_dasp \(an SB3 zip\?\)"):
+        algo.load(tmp_path / "sb3")
+    (tmp_path / "junk.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="junk.zip is not a saved SB3 model"):
+        algo.load(tmp_path / "junk.zip")
+
+
+def test_interrupted_save_keeps_the_old_zip(hopper_dataset, tmp_path, monkeypatch):
+    model = make(SACN, hopper_dataset)
+    model.save(tmp_path / "model")
+    before = (tmp_path / "model.zip").read_bytes()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("stable_baselines3.common.base_class.save_to_zip_file", interrupted)
+    model.learn(5)
+    with pytest.raises(KeyboardInterrupt):
+        model.save(tmp_path / "model")
+    assert (tmp_path / "model.zip").read_bytes() == before and sorted(tmp_path.iterdir()) == [tmp_path / "model.zip"]
+
+
+def test_interrupted_pretraining_resumes(hopper_dataset, tmp_path, monkeypatch):
+    model = make(DASP, hopper_dataset, dasp_pretrain_steps=30)
+    update = DASP._dasp_update
+
+    def interrupt_at_12(self, data):
+        if int(self.policy.dasp_model.n_updates.item()) == 12:
+            raise KeyboardInterrupt
+        return update(self, data)
+
+    monkeypatch.setattr(DASP, "_dasp_update", interrupt_at_12)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(5)
+    monkeypatch.setattr(DASP, "_dasp_update", update)
+    model.save(tmp_path / "mid")  # saved mid-pretraining: step count and optimizer travel in the zip
+    loaded = DASP.load(tmp_path / "mid", dataset=hopper_dataset)
+    assert int(loaded.policy.dasp_model.n_updates.item()) == 12 and not loaded.policy.dasp_model.is_trained
+    loaded.learn(5)
+    model.learn(5)
+    for resumed in (model, loaded):  # 18 more pretraining steps, not 30
+        assert int(resumed.policy.dasp_model.n_updates.item()) == 30 and resumed.policy.dasp_model.is_trained
