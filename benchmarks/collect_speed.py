@@ -1,7 +1,7 @@
 """Collection speed of ``sb3_dasp.datasets.build.collect``: transitions per second, written to disk included.
 
 Usage: ``python benchmarks/collect_speed.py [--policy medium] [--size 100000] [--n-envs 8 16]``. Prints one line per
-vector size and appends them, with the command and the machine, to ``benchmarks/collect_speed.txt``.
+vector size and appends them, with the command and the machine, to ``benchmarks/results/collect_speed.txt``.
 """
 
 from __future__ import annotations
@@ -43,7 +43,9 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=100_000, help="transitions per collection")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[16], help="vector sizes to time")
     parser.add_argument("--threads", type=int, default=1, help="PyTorch CPU threads")
-    parser.add_argument("--out", default=str(Path(__file__).with_suffix(".txt")), help="file the lines are added to")
+    parser.add_argument(
+        "--out", default=str(Path(__file__).parent / "results" / "collect_speed.txt"), help="file the lines go to"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     lines = [f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: python {shlex.join(sys.argv)}", machine()]

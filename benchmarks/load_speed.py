@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--synthetic", type=int, default=0, help="write this many random transitions first")
     parser.add_argument("--episode-length", type=int, default=22, help="episode length of --synthetic")
     parser.add_argument("--compare-minari", action="store_true", help="also time Minari's iterate_episodes")
-    parser.add_argument("--out", default=str(Path(__file__).with_name("load_speed.jsonl")))
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "load_speed.jsonl"))
     args = parser.parse_args()
     if (args.dataset is None) == (args.synthetic == 0):
         parser.error("give either a dataset id or --synthetic N")

@@ -52,7 +52,7 @@ def main() -> None:
     parser.add_argument("--models", nargs="+", required=True, help="DASP agent zips")
     parser.add_argument("--batch-size", type=int, default=4096)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=str(Path(__file__).with_name("term_scale.jsonl")))
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "term_scale.jsonl"))
     args = parser.parse_args()
     dataset = resolve_dataset(args.dataset, download=False)
     rows = []

@@ -441,7 +441,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--peak-repeats", type=int, default=5, help="timings of the matmul peak (best kept)")
     parser.add_argument("--profile", type=int, default=0, help="also profile this many steps per row")
     parser.add_argument("--nonfinite-check", action="store_true", help="also time check_finite()")
-    parser.add_argument("--out", default=str(Path(__file__).with_name("throughput.jsonl")), help="JSON lines")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "throughput.jsonl"), help="JSON lines")
     args = parser.parse_args(argv)
     for name in ("steps", "repeats", "threads", "n_critics", "batch_size", "peak_repeats"):
         if getattr(args, name) < 1:

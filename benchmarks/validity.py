@@ -66,7 +66,7 @@ def main() -> None:
         "--precision", choices=PRECISIONS, default="fp32", help="precision of the DASP model's pretraining"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=str(Path(__file__).with_name("validity.json")))
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "validity.json"))
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args()
     refuse_overwrite(Path(args.out), overwrite=args.overwrite)
