@@ -6,7 +6,7 @@ datasets may carry D4RL's (v2) references, which are close to, not identical wit
 """
 
 import os
-from typing import Any
+from typing import Any, TypeAlias
 
 import gymnasium as gym
 import minari
@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.datasets import resolve_dataset
 
-DatasetLike = str | MinariDataset | None
+DatasetLike: TypeAlias = str | MinariDataset | None
 
 
 def reference_scores(
@@ -40,11 +40,11 @@ def reference_scores(
     if dataset is not None and ref_min_score is not None:
         raise ValueError("Give either a dataset or ref_min_score/ref_max_score, not both.")
     if dataset is not None:
-        dataset = resolve_dataset(dataset)
-        ref_min_score = dataset.storage.metadata.get("ref_min_score")
-        ref_max_score = dataset.storage.metadata.get("ref_max_score")
+        resolved = resolve_dataset(dataset)
+        ref_min_score = resolved.storage.metadata.get("ref_min_score")
+        ref_max_score = resolved.storage.metadata.get("ref_max_score")
         if ref_min_score is None or ref_max_score is None:
-            dataset_id = dataset.spec.dataset_id
+            dataset_id = resolved.spec.dataset_id
             raise ValueError(
                 f"Dataset {dataset_id!r} has no reference scores (ref_min_score/ref_max_score in its metadata). "
                 "Pass ref_min_score= and ref_max_score= instead of the dataset, or rebuild it with "
@@ -111,7 +111,7 @@ def evaluate_normalized(
         ``mean_normalized_score`` and ``std_normalized_score`` (floats; normalised ones ``None`` without references).
     """
     references = reference_scores(dataset, ref_min_score, ref_max_score)
-    returns, lengths = evaluate_policy(
+    episode_returns, lengths = evaluate_policy(
         model,
         env,
         n_eval_episodes=n_eval_episodes,
@@ -119,7 +119,7 @@ def evaluate_normalized(
         return_episode_rewards=True,
         warn=warn,
     )
-    returns = np.asarray(returns, dtype=np.float64)
+    returns = np.asarray(episode_returns, dtype=np.float64)
     scores = None if references is None else normalized_score(returns, None, *references)
     return {
         "returns": returns,
@@ -223,28 +223,66 @@ class NormalizedEvalCallback(EvalCallback):
         assert isinstance(episode_rewards, list) and isinstance(episode_lengths, list)
         scores = None if self.references is None else normalized_score(episode_rewards, None, *self.references)
         if self.log_path is not None:
-            self.evaluations_timesteps.append(self.num_timesteps)
-            self.evaluations_results.append(episode_rewards)
-            self.evaluations_length.append(episode_lengths)
-            kwargs: dict[str, Any] = {}
-            if len(self._is_success_buffer) > 0:
-                self.evaluations_successes.append(self._is_success_buffer)
-                kwargs["successes"] = self.evaluations_successes
-            if scores is not None:
-                self.evaluations_normalized.append(scores.tolist())
-                kwargs["normalized_results"] = self.evaluations_normalized
-            arrays = {
-                "timesteps": self.evaluations_timesteps,
-                "results": self.evaluations_results,
-                "ep_lengths": self.evaluations_length,
-                **kwargs,
-            }
-            # np.savez appends ".npz" to a path without it, and writes a file object as it is: do the same here.
-            path = self.log_path if self.log_path.endswith(".npz") else f"{self.log_path}.npz"
-            atomic_save(path, lambda file: np.savez(file, **arrays))
-
-        mean_reward, std_reward = float(np.mean(episode_rewards)), float(np.std(episode_rewards))
+            self._save_evaluations(self.log_path, episode_rewards, episode_lengths, scores)
+        mean_reward = float(np.mean(episode_rewards))
         self.last_mean_reward = mean_reward
+        self._log_evaluation(episode_rewards, episode_lengths, scores)
+
+        continue_training = True
+        if self.best_model_save_path is not None:
+            self._save_model("last_model.zip")
+        if mean_reward > self.best_mean_reward:
+            if self.verbose >= 1:
+                print("New best mean reward!")
+            if self.best_model_save_path is not None:
+                self._save_model("best_model.zip")
+            self.best_mean_reward = mean_reward
+            if self.callback_on_new_best is not None:
+                continue_training = self.callback_on_new_best.on_step()
+        if self.callback is not None:
+            continue_training = continue_training and self._on_event()
+        return continue_training
+
+    def _save_evaluations(
+        self, log_path: str, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None
+    ) -> None:
+        """Append this evaluation to EvalCallback's arrays (and the normalised scores), and write them atomically.
+
+        :param log_path: ``evaluations.npz``, or its path without the suffix
+        :param episode_rewards: the episode returns
+        :param episode_lengths: the episode lengths
+        :param scores: their normalised scores (None without reference scores)
+        """
+        self.evaluations_timesteps.append(self.num_timesteps)
+        self.evaluations_results.append(episode_rewards)
+        self.evaluations_length.append(episode_lengths)
+        kwargs: dict[str, Any] = {}
+        if len(self._is_success_buffer) > 0:
+            self.evaluations_successes.append(self._is_success_buffer)
+            kwargs["successes"] = self.evaluations_successes
+        if scores is not None:
+            self.evaluations_normalized.append(scores.tolist())
+            kwargs["normalized_results"] = self.evaluations_normalized
+        arrays = {
+            "timesteps": self.evaluations_timesteps,
+            "results": self.evaluations_results,
+            "ep_lengths": self.evaluations_length,
+            **kwargs,
+        }
+        # np.savez appends ".npz" to a path without it, and writes a file object as it is: do the same here.
+        path = log_path if log_path.endswith(".npz") else f"{log_path}.npz"
+        atomic_save(path, lambda file: np.savez(file, **arrays))
+
+    def _log_evaluation(
+        self, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None
+    ) -> None:
+        """Print (verbose) and record this evaluation's results, then dump the logger, as EvalCallback does.
+
+        :param episode_rewards: the episode returns
+        :param episode_lengths: the episode lengths
+        :param scores: their normalised scores (None without reference scores)
+        """
+        mean_reward, std_reward = float(np.mean(episode_rewards)), float(np.std(episode_rewards))
         if self.verbose >= 1:
             print(f"Eval num_timesteps={self.num_timesteps}, episode_reward={mean_reward:.2f} +/- {std_reward:.2f}")
             print(f"Episode length: {np.mean(episode_lengths):.2f} +/- {np.std(episode_lengths):.2f}")
@@ -263,21 +301,6 @@ class NormalizedEvalCallback(EvalCallback):
             self.logger.record("eval/success_rate", success_rate)
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
-
-        continue_training = True
-        if self.best_model_save_path is not None:
-            self._save_model("last_model.zip")
-        if mean_reward > self.best_mean_reward:
-            if self.verbose >= 1:
-                print("New best mean reward!")
-            if self.best_model_save_path is not None:
-                self._save_model("best_model.zip")
-            self.best_mean_reward = mean_reward
-            if self.callback_on_new_best is not None:
-                continue_training = self.callback_on_new_best.on_step()
-        if self.callback is not None:
-            continue_training = continue_training and self._on_event()
-        return continue_training
 
     def _save_model(self, name: str) -> None:
         """

@@ -35,7 +35,7 @@ import sys
 import warnings
 import zipfile
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import stable_baselines3
@@ -88,6 +88,12 @@ class DeterministicActor(nn.Module):
     :param obs_std: their standard deviation (with ``obs_mean``)
     :param scale_images: divide observations by 255 first (SB3's preprocessing of image spaces)
     """
+
+    if TYPE_CHECKING:  # the buffers, for mypy only: TorchScript would type the module by its class annotations
+        obs_mean: th.Tensor
+        obs_std: th.Tensor
+        action_low: th.Tensor
+        action_range: th.Tensor
 
     def __init__(
         self,
@@ -231,16 +237,18 @@ def build_actor(model: OfflineSAC) -> DeterministicActor:
     :return: the module, in eval mode
     """
     check_exportable(model)
+    obs_space, action_space = model.observation_space, model.action_space
+    assert isinstance(obs_space, spaces.Box) and isinstance(action_space, spaces.Box)  # as check_exportable checked
     actor = model.policy.actor
     stats = observation_stats(model)
     module = DeterministicActor(
-        obs_shape=model.observation_space.shape,
-        action_shape=model.action_space.shape,
+        obs_shape=obs_space.shape,
+        action_shape=action_space.shape,
         # copies, in float32 on the CPU whatever the model's device and dtype (a bf16-trained model included)
         latent_pi=copy.deepcopy(actor.latent_pi).to(device="cpu", dtype=th.float32),
         mu=copy.deepcopy(actor.mu).to(device="cpu", dtype=th.float32),
-        action_low=model.action_space.low,
-        action_high=model.action_space.high,
+        action_low=action_space.low,
+        action_high=action_space.high,
         obs_mean=None if stats is None else stats[0],
         obs_std=None if stats is None else stats[1],
         scale_images=bool(model.policy.normalize_images and is_image_space(model.observation_space)),
@@ -296,7 +304,7 @@ def load_model(path: str | os.PathLike) -> OfflineSAC:
     """
     cls = algorithm_of_zip(path)
     try:
-        model = cls.load(path, device="cpu")
+        model = cls.load(pathlib.Path(path), device="cpu")
     except ValueError as exc:  # the algorithm's own checks of the zip
         raise ExportError(f"{str(path)!r} cannot be loaded as a {cls.__name__} model: {exc}") from exc
     check_exportable(model)
@@ -311,6 +319,8 @@ def export_metadata(model: OfflineSAC, format: str, source: pathlib.Path | None 
     :param source: the zip the model was loaded from, if any
     :return: a JSON-serialisable dict
     """
+    obs_space, action_space = model.observation_space, model.action_space
+    assert isinstance(obs_space, spaces.Box) and isinstance(action_space, spaces.Box)  # an exportable model's
     stats = observation_stats(model)
     versions = {
         "sb3_dasp": __version__,
@@ -328,8 +338,8 @@ def export_metadata(model: OfflineSAC, format: str, source: pathlib.Path | None 
         "policy_class": f"{type(policy).__module__}.{type(policy).__qualname__}",
         "computes": "model.predict(obs, deterministic=True): normalise, flatten, actor MLP, mean head, tanh, rescale",
         "dtype": "float32",
-        "input": {"name": INPUT_NAME, "shape": ["batch", *model.observation_space.shape], "dtype": "float32"},
-        "output": {"name": OUTPUT_NAME, "shape": ["batch", *model.action_space.shape], "dtype": "float32"},
+        "input": {"name": INPUT_NAME, "shape": ["batch", *obs_space.shape], "dtype": "float32"},
+        "output": {"name": OUTPUT_NAME, "shape": ["batch", *action_space.shape], "dtype": "float32"},
         "single_observation": (
             "an input of shape obs_shape gives an output of shape action_shape"
             if format == "torchscript"
@@ -403,7 +413,7 @@ def onnx_bytes(module: DeterministicActor, metadata: dict[str, Any]) -> bytes:
         th.onnx.export(
             module,
             (example,),
-            buffer,
+            buffer,  # type: ignore[arg-type]  # torch annotates a path, but dynamo=False writes to a file object too
             dynamo=False,
             input_names=[INPUT_NAME],
             output_names=[OUTPUT_NAME],

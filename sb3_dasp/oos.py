@@ -119,7 +119,7 @@ class OOSWrapper(gym.Wrapper):
         else:
             model = getattr(env.unwrapped, "model", None)
             body_names = [] if model is None else [model.body(i).name for i in range(model.nbody)]
-            if "torso" not in body_names:
+            if model is None or "torso" not in body_names:
                 raise ValueError(
                     f"OOSWrapper(mode='push') needs a MuJoCo body named 'torso' in {env.unwrapped}, found "
                     f"{body_names or 'no MuJoCo model'}; use mode='freeze' for this environment."
@@ -134,7 +134,7 @@ class OOSWrapper(gym.Wrapper):
             self.push_force = PUSH_WEIGHT_MULTIPLES[level] * weight * direction / norm
 
     def _set_torso_force(self, force: np.ndarray) -> None:
-        self.env.unwrapped.data.xfrc_applied[self.torso_id, :3] = force  # type: ignore[attr-defined]
+        self.env.unwrapped.data.xfrc_applied[self.torso_id, :3] = force  # type: ignore[attr-defined]  # MuJoCo env
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         """
@@ -163,7 +163,9 @@ class OOSWrapper(gym.Wrapper):
         if self.n_agent_steps == self.start_step:
             self.n_perturbed_episodes += 1
         if self.mode == "freeze" and self.n_agent_steps == self.start_step:
-            zero_action = np.zeros(self.action_space.shape, dtype=self.action_space.dtype)
+            space = self.action_space
+            assert space.shape is not None  # the Box actions of a MuJoCo env
+            zero_action = np.zeros(space.shape, dtype=space.dtype)
             dropped = 0.0
             for _ in range(self.freeze_steps):
                 obs, frozen_reward, terminated, truncated, info = self.env.step(zero_action)
@@ -248,21 +250,23 @@ def evaluate_oos(
         ``mode``, ``level``, ``score``, ``score_std``, ``score_kind`` (``"normalized"`` or ``"return"``),
         ``mean_return``, ``std_return``, ``mean_episode_length``, ``perturbed_fraction`` and ``decrease`` (%).
     """
-    for level in levels:
-        _check_choice("level", level, OOS_LEVELS)
-    for mode in modes:
-        _check_choice("mode", mode, OOS_MODES)
+    for choice in levels:
+        _check_choice("level", choice, OOS_LEVELS)
+    for choice in modes:
+        _check_choice("mode", choice, OOS_MODES)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     ref_min, ref_max = (None, None) if references is None else references
     conditions: list[tuple[str | None, str | None]] = [(None, None)]
     conditions += [(mode, level) for mode in modes for level in levels]
     rows: list[dict[str, Any]] = []
     for mode, level in conditions:
+        env: gym.Env
         if mode is None or level is None:
             env = Monitor(gym.make(env_id))
         else:
             env = Monitor(make_oos_env(env_id, level, mode, start_step, push_steps))
-        vec_env = DummyVecEnv([lambda env=env: env])
+        # mypy infers no type for a lambda with a default argument (which binds this iteration's env)
+        vec_env = DummyVecEnv([lambda env=env: env])  # type: ignore[misc]
         vec_env.seed(seed)
         result = evaluate_normalized(model, vec_env, None, n_eval_episodes, deterministic, ref_min, ref_max)
         perturbed = 0 if mode is None else vec_env.get_attr("n_perturbed_episodes")[0]

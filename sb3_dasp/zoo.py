@@ -267,6 +267,7 @@ def register() -> None:
         ALGOS[name] = algo
         HYPERPARAMS_SAMPLER[name] = SAMPLERS[name]
         HYPERPARAMS_CONVERTER[name] = convert_params
+    # rebinding the class that rl_zoo3.train instantiates (mypy refuses assignments to a class name)
     rl_zoo3.train.ExperimentManager = OfflineExperimentManager  # type: ignore[misc]
 
 

@@ -1,16 +1,14 @@
-"""Shared fixtures: tiny Minari datasets written with Minari's own DataCollector into a temporary folder."""
+"""Shared fixtures: tiny Minari datasets written with Minari's own DataCollector into a temporary folder (the plain
+helpers they use, ``collect`` and ``point_mass_policy``, are in ``tests/helpers.py``)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import gymnasium as gym
 import minari
-import numpy as np
 import pytest
 import torch as th
 
 import tests.toy_envs  # noqa: F401  (registers the toy environments)
+from tests.helpers import collect, point_mass_policy
 
 
 @pytest.fixture(autouse=True)
@@ -18,34 +16,6 @@ def _datasets_path(tmp_path_factory, monkeypatch):
     """Every test writes its datasets under its own MINARI_DATASETS_PATH; one torch thread keeps CI steady."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path_factory.mktemp("minari")))
     th.set_num_threads(1)
-
-
-def collect(
-    env_id: str,
-    dataset_id: str,
-    policy: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
-    n_steps: int = 500,
-    seed: int = 0,
-    **create_kwargs,
-) -> minari.MinariDataset:
-    """Roll out ``policy(obs, rng)`` (uniform random actions when None) for ``n_steps`` into a Minari dataset."""
-    env = minari.DataCollector(gym.make(env_id))
-    rng = np.random.default_rng(seed)
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    for _ in range(n_steps):
-        action = env.action_space.sample() if policy is None else policy(obs, rng)
-        obs, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:  # Minari would seed an unseeded reset at random: keep the seeded stream
-            obs, _ = env.reset(options={"minari_autoseed": False})
-    dataset = env.create_dataset(dataset_id, algorithm_name="tests", **create_kwargs)
-    env.close()
-    return dataset
-
-
-def point_mass_policy(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The behaviour policy of the point-mass data: steer toward the origin, with a little noise."""
-    return np.clip(-obs + 0.05 * rng.standard_normal(2), -1, 1).astype(np.float32)
 
 
 @pytest.fixture

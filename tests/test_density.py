@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import configure
 from sb3_dasp import DASP, DASPModel
 from sb3_dasp.common.torch_utils import frozen, kl_diag_normal
 from sb3_dasp.dasp.density import _kl_standard_normal
-from tests.conftest import collect, point_mass_policy
+from tests.helpers import collect, point_mass_policy
 
 TINY = dict(
     n_critics=2,
@@ -155,6 +155,23 @@ def test_score_is_clipped_at_tau(pretrained):
     assert th.all(score[clipped] == -dasp_model.tau)
     score.sum().backward()
     assert th.all(actions.grad[clipped] == 0) and actions.grad[~clipped].abs().sum() > 0
+
+
+def test_penalties_of_the_paper_model(pretrained):
+    """The quantities the DASP terms minimise: max(L, tau) for the actor, max(L - tau, 0) for the critic."""
+    data = pretrained.replay_buffer.sample(500)
+    dasp_model = pretrained.policy.dasp_model
+    with th.no_grad():
+        th.manual_seed(4)
+        loss = dasp_model.density_loss(data.observations, data.actions)
+        for method, expected in (
+            (dasp_model.penalty, th.maximum(loss, dasp_model.tau)),
+            (dasp_model.critic_penalty, (loss - dasp_model.tau).clamp(min=0)),
+            (dasp_model.safety_score, th.exp(-th.maximum(loss, dasp_model.tau)).mean()),
+        ):
+            th.manual_seed(4)
+            assert th.equal(method(data.observations, data.actions), expected), method.__name__
+    assert dasp_model.clipped and dasp_model.penalty_floor is dasp_model.tau
 
 
 def test_score_needs_tau():

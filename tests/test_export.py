@@ -21,7 +21,7 @@ from stable_baselines3 import SAC
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.export import FORMATS, ExportError, export_policy, load_model, main, metadata_path
-from tests.conftest import collect
+from tests.helpers import collect
 
 #: Tiny settings of each algorithm: two critics, hidden [32, 32], small minibatches, few perturbations.
 ALGORITHMS: dict[str, tuple[type[OfflineSAC], dict]] = {

@@ -15,7 +15,7 @@ import pytest
 from benchmarks import load_speed, oos_eval, q_quality, run
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.presets import preset
-from tests.conftest import collect
+from tests.helpers import collect
 
 HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
 TINY = ["--budget", "40", "--eval-freq", "20", "--eval-episodes", "1", "--n-critics", "2", "--pretrain-steps", "5"]

@@ -16,7 +16,7 @@ from sb3_dasp.common import precision
 from sb3_dasp.common.ensemble import EnsembleLinear
 from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.datasets import DatasetNotFoundError
-from tests.conftest import collect
+from tests.helpers import collect
 
 SMALL = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 

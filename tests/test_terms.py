@@ -21,7 +21,7 @@ from stable_baselines3.common.logger import configure
 from torch.distributions import Normal, kl_divergence
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
-from tests.conftest import collect
+from tests.helpers import collect
 
 BATCH = 16
 K = 3

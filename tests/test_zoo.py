@@ -20,7 +20,7 @@ from optuna.trial import TrialState
 from sb3_dasp import DASP
 from sb3_dasp.presets import apply_preset
 from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, ZOO_ALGOS, OfflineExperimentManager, main
-from tests.conftest import collect
+from tests.helpers import collect
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).

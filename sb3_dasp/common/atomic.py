@@ -233,9 +233,9 @@ def atomic_save(
     :raises AtomicWriteError: When the file cannot be written (the previous file is unchanged).
     """
     if isinstance(path, io.IOBase):
-        writer(path)  # type: ignore[arg-type]
+        writer(path)  # type: ignore[arg-type]  # the caller's binary file object, as SB3's save takes it
         return None
     target = with_default_suffix(path, default_suffix)
     with atomic_write(target, "wb", fsync=fsync) as file:
-        writer(file)  # type: ignore[arg-type]
+        writer(file)  # type: ignore[arg-type]  # typed IO[Any], an io.BufferedWriter in "wb" mode
     return target

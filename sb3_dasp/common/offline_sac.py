@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
-from sb3_dasp.common.policies import MlpPolicy, OfflineSACPolicy
+from sb3_dasp.common.policies import MlpPolicy, OfflineActor, OfflineSACPolicy
 from sb3_dasp.common.precision import PRECISIONS, resolve_precision
 from sb3_dasp.common.validation import check_ent_coef, check_number
 from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
@@ -70,7 +70,9 @@ class OfflineSAC(SAC):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: OfflineSACPolicy
-    replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]
+    actor: OfflineActor
+    replay_buffer: OfflineReplayBuffer | None
+    target_entropy: float  # SAC's _setup_model turns "auto" into -dim(A)
 
     def __init__(
         self,
@@ -126,7 +128,7 @@ class OfflineSAC(SAC):
                     raise ValueError(f"Dataset {self._dataset.id!r} stores no environment spec: pass env=...")
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            env,  # type: ignore[arg-type]  # None when loading: SB3 annotates no None here but accepts it
             learning_rate=learning_rate,
             buffer_size=1,  # SB3's online buffer is replaced by the offline one
             learning_starts=0,
@@ -195,7 +197,7 @@ class OfflineSAC(SAC):
         self._fill_buffer(resolved)
 
     @classmethod
-    def load(  # type: ignore[override]
+    def load(
         cls: type[SelfOfflineSAC],
         path: str | pathlib.Path | io.BufferedIOBase,
         env: GymEnv | None = None,
@@ -271,7 +273,7 @@ class OfflineSAC(SAC):
             )
         atomic_save(path, lambda file: super(OfflineSAC, self).save(file, exclude, include), default_suffix="zip")
 
-    def learn(  # type: ignore[override]
+    def learn(
         self: SelfOfflineSAC,
         total_timesteps: int,
         callback: MaybeCallback = None,

@@ -3,7 +3,7 @@ critic ensemble, with dataset-statistics observation normalisation."""
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -28,6 +28,9 @@ class NormalizedFlattenExtractor(FlattenExtractor):
 
     :param observation_space: the observation space
     """
+
+    obs_mean: th.Tensor
+    obs_std: th.Tensor
 
     def __init__(self, observation_space: spaces.Space):
         super().__init__(observation_space)
@@ -61,7 +64,8 @@ class OfflineActor(Actor):
         if self.use_sde:
             return super().get_action_dist_params(obs)
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
-        log_std = th.clamp(fp32_output(self.log_std, latent_pi), -20, 2)  # SB3's LOG_STD_MIN, LOG_STD_MAX
+        # without gSDE, SB3's log_std is an nn.Linear (it annotates the gSDE parameter)
+        log_std = th.clamp(fp32_output(cast(nn.Module, self.log_std), latent_pi), -20, 2)  # SB3's LOG_STD_MIN/MAX
         return fp32_output(self.mu, latent_pi), log_std, {}
 
     def squash(self, mean: th.Tensor, log_std: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -123,8 +127,9 @@ class OfflineSACPolicy(SACPolicy):
     :param share_features_extractor: whether actor and critics share the features extractor
     """
 
-    critic: VectorizedCritic
-    critic_target: VectorizedCritic
+    # the ensemble takes the place of SB3's ContinuousCritic: called alike, it returns one stacked tensor, not a tuple
+    critic: VectorizedCritic  # type: ignore[assignment]
+    critic_target: VectorizedCritic  # type: ignore[assignment]
     actor: OfflineActor
 
     def __init__(
@@ -171,6 +176,7 @@ class OfflineSACPolicy(SACPolicy):
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return OfflineActor(**actor_kwargs).to(self.device)
 
+    # returns the ensemble, where SB3 annotates a ContinuousCritic (see the critic annotations above)
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> VectorizedCritic:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
         return VectorizedCritic(**critic_kwargs).to(self.device)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import torch as th
 from minari import MinariDataset
@@ -14,7 +14,7 @@ from tqdm.rich import tqdm
 from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
 from sb3_dasp.common.validation import check_number
-from sb3_dasp.dasp.density import DASPLossTerms
+from sb3_dasp.dasp.density import AuthorsLossTerms, DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
 from sb3_dasp.rorl.rorl import RORL
 from sb3_dasp.sac_n.sac_n import LossTerms, TrainBatch
@@ -23,24 +23,53 @@ from sb3_dasp.sac_n.sac_n import LossTerms, TrainBatch
 TAU_SAMPLE_SIZE = 50_000
 
 
+class DASPSchedule(NamedTuple):
+    """How DASP trains a DASP model by default: pretraining steps at the first ``learn()``, then finetuning or not.
+
+    :param pretrain_steps: the default of ``dasp_pretrain_steps``
+    :param finetune: the default of ``dasp_finetune``
+    """
+
+    pretrain_steps: int
+    finetune: bool
+
+
+#: The defaults of ``dasp_pretrain_steps`` and ``dasp_finetune`` per DASP model (the policy's ``dasp_model``): the
+#: paper's is pretrained (Algorithm 1) then frozen; the authors' code trains its model jointly with the RL from the
+#: first step, with no pretraining.
+DASP_SCHEDULES = {"paper": DASPSchedule(100_000, False), "authors": DASPSchedule(0, True)}
+
+
 class DASP(RORL):
     """
     Density-Aware Safety Perception (Jiang et al., IJCAI 2025) on the RORL base, as the authors' code trains it.
 
-    The DASP model (a variational dynamics-and-density model, :class:`~sb3_dasp.dasp.density.DASPModel`) predicts
-    the consequence s' of an action and scores its data density: R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in
-    nats per state dimension, higher where the data is. On top of RORL's terms it adds:
+    The DASP model predicts the consequence s' of an action and scores its data density; its per-sample
+    ``penalty(s, a)`` is lower where the data is. The policy's ``dasp_model`` picks it:
 
-    - ``dasp_actor`` (actor): ``-dasp_alpha * mean R(s_hat2, a_hat)``, where a_hat are the actor's reparametrised
-      actions at the policy-smoothing term's perturbed states and s_hat2 a fresh set of K perturbations of radius
-      ``policy_smooth_eps``: actions taken off the data are pushed toward consequences where the data is;
+    - ``"paper"`` (default, :class:`~sb3_dasp.dasp.density.DASPModel`, a variational dynamics-and-density model):
+      the score is R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in nats per state dimension, the penalty
+      ``max(L, tau)``;
+    - ``"authors"`` (:class:`~sb3_dasp.dasp.density.AuthorsDASPModel`, the VAE of the authors' code): the penalty
+      is the authors' loss R(s, a) itself, unclipped, and the score -R.
+
+    On top of RORL's terms DASP adds:
+
+    - ``dasp_actor`` (actor): ``dasp_alpha * mean penalty(s_hat2, a_hat)`` (for the paper's model
+      ``-dasp_alpha * mean R``), where a_hat are the actor's reparametrised actions at the policy-smoothing term's
+      perturbed states and s_hat2 a fresh set of K perturbations of radius ``policy_smooth_eps``: actions taken
+      off the data are pushed toward consequences where the data is;
     - inside ``q_smooth`` (critics): each member's Q at a perturbed state is pulled toward its Q at the dataset
-      state minus ``dasp_critic_lambda * max(L(s_hat, a) - tau, 0)`` (detached), so that values fall where the
-      consequences leave the data.
+      state minus ``dasp_critic_lambda`` times the model's critic penalty at the perturbed state and the dataset
+      action (detached): ``max(L(s_hat, a) - tau, 0)`` for the paper's model, R(s_hat, a) for the authors'; so
+      that values fall where the consequences leave the data.
 
     The DASP model is pretrained for ``dasp_pretrain_steps`` at the first ``learn()`` (Algorithm 1), then frozen,
-    or trained on each step's batch with ``dasp_finetune=True`` (the authors' code). With ``dasp_alpha=0`` and
-    ``dasp_critic_lambda=0`` DASP is RORL, bit for bit, and the DASP model is never trained.
+    or trained on each step's batch after the actor's and critics' updates with ``dasp_finetune=True``. Both
+    default to the model's schedule (:data:`DASP_SCHEDULES`): the paper's model is pretrained for 100,000 steps
+    and frozen; the authors' model, as in their code, is not pretrained and is trained jointly with the RL from
+    the first step. With ``dasp_alpha=0`` and ``dasp_critic_lambda=0`` DASP is RORL, bit for bit, and the DASP
+    model is never trained.
 
     :param policy: the policy model (``"MlpPolicy"`` or a :class:`DASPPolicy` subclass)
     :param env: the environment, for evaluation and spaces; None recovers it from the dataset
@@ -49,12 +78,14 @@ class DASP(RORL):
         for a score of another scale, see ``sb3_dasp.presets``)
     :param dasp_critic_lambda: weight of the DASP critic term inside Q smoothing (the authors' lambda, 10; it
         needs ``q_smooth_reg > 0``)
-    :param dasp_tau: threshold of the score clip f_tau, in nats per state dimension; ``"auto"`` uses the
-        median DASP loss of the pretrained model on the dataset's transitions (with predicted next states)
+    :param dasp_tau: threshold of the paper's model's score clip f_tau, in nats per state dimension; ``"auto"``
+        uses the median DASP loss of the pretrained model on the dataset's transitions (with predicted next
+        states). The authors' model has no threshold and ignores it
     :param dasp_pretrain_steps: gradient steps of DASP model pretraining, run once at the start of the first
-        ``learn()`` (skipped when the model is already trained)
-    :param dasp_finetune: keep training the DASP model on each step's batch during RL (the authors' code); by
-        default it is frozen after pretraining
+        ``learn()`` (skipped when the model is already trained); None: the model's default (100,000 for the
+        paper's, 0 for the authors')
+    :param dasp_finetune: keep training the DASP model on each step's batch during RL; None: the model's default
+        (frozen after pretraining for the paper's, trained jointly for the authors', as in their code)
     :param kwargs: the other arguments of :class:`~sb3_dasp.rorl.RORL` (its terms, ``n_critics``, ...)
     """
 
@@ -70,13 +101,14 @@ class DASP(RORL):
         dasp_alpha: float = 10.0,
         dasp_critic_lambda: float = 10.0,
         dasp_tau: float | str = "auto",
-        dasp_pretrain_steps: int = 100_000,
-        dasp_finetune: bool = False,
+        dasp_pretrain_steps: int | None = None,
+        dasp_finetune: bool | None = None,
         **kwargs: Any,
     ):
         check_number("dasp_alpha", dasp_alpha, 0.0)
         check_number("dasp_critic_lambda", dasp_critic_lambda, 0.0)
-        check_number("dasp_pretrain_steps", dasp_pretrain_steps, 0, integer=True)
+        if dasp_pretrain_steps is not None:
+            check_number("dasp_pretrain_steps", dasp_pretrain_steps, 0, integer=True)
         if dasp_tau != "auto":
             try:
                 check_number("dasp_tau", dasp_tau)
@@ -91,6 +123,20 @@ class DASP(RORL):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "policy.dasp_model.optimizer"], variables
+
+    @property
+    def pretrain_steps(self) -> int:
+        """The DASP model's pretraining steps: ``dasp_pretrain_steps``, or the model's default when it is None."""
+        if self.dasp_pretrain_steps is None:
+            return DASP_SCHEDULES[self.policy.dasp_model_kind].pretrain_steps
+        return self.dasp_pretrain_steps
+
+    @property
+    def finetune(self) -> bool:
+        """Whether the DASP model trains during RL: ``dasp_finetune``, or the model's default when it is None."""
+        if self.dasp_finetune is None:
+            return DASP_SCHEDULES[self.policy.dasp_model_kind].finetune
+        return self.dasp_finetune
 
     @property
     def uses_dasp(self) -> bool:
@@ -110,20 +156,21 @@ class DASP(RORL):
         finetuned."""
         model = self.policy.dasp_model
         if self.uses_dasp and not model.is_trained:
-            self.pretrain_dasp(max(self.dasp_pretrain_steps - int(model.n_updates.item()), 0), progress_bar)
-        model.requires_grad_(self.dasp_finetune)
+            self.pretrain_dasp(max(self.pretrain_steps - int(model.n_updates.item()), 0), progress_bar)
+        model.requires_grad_(self.finetune)
 
     def pretrain_dasp(self, n_steps: int | None = None, progress_bar: bool = False, log_interval: int = 1000) -> None:
-        """Pretrain the DASP model on the dataset (Algorithm 1, line 2), then set its score threshold tau.
+        """Pretrain the DASP model on the dataset (Algorithm 1, line 2), then set its score threshold tau (the
+        paper's model) and mark its pretraining done.
 
-        :param n_steps: gradient steps (None: ``dasp_pretrain_steps``); ``learn()`` runs the steps an interrupted
+        :param n_steps: gradient steps (None: :attr:`pretrain_steps`); ``learn()`` runs the steps an interrupted
             pretraining has left
         :param progress_bar: display a progress bar
         :param log_interval: steps between logger records of the loss terms (``dasp/...``)
         """
         if self.replay_buffer is None:
             raise ValueError("This model has no dataset: pass dataset=... to DASP(...) or set_dataset()")
-        n_steps = self.dasp_pretrain_steps if n_steps is None else n_steps
+        n_steps = self.pretrain_steps if n_steps is None else n_steps
         if not hasattr(self, "_logger"):  # called on its own, before any learn()
             self.set_logger(configure_logger(self.verbose, self.tensorboard_log, "DASP_pretrain"))
         model = self.policy.dasp_model
@@ -132,15 +179,16 @@ class DASP(RORL):
         for step in tqdm(range(n_steps), desc="DASP pretraining", disable=not progress_bar):
             terms = self._dasp_update(self.replay_buffer.sample(self.batch_size))
             if (step + 1) % log_interval == 0 or step + 1 == n_steps:
-                for name, value in terms._asdict().items():
-                    if name != "dynamics" or model.forward_model == "residual":
-                        self.logger.record(f"dasp/{name}", value.mean().item())
+                for name in model.term_names:
+                    self.logger.record(f"dasp/{name}", getattr(terms, name).mean().item())
                 self.logger.record("dasp/loss", terms.total.mean().item())
                 self.logger.record("dasp/pretrain_steps", int(model.n_updates.item()))
                 self.logger.dump(step=step + 1)
-        self._set_dasp_tau()
+        if model.clipped:
+            self._set_dasp_tau()
+        model.finish_pretraining()
 
-    def _dasp_update(self, data: ReplayBufferSamples) -> DASPLossTerms:
+    def _dasp_update(self, data: ReplayBufferSamples) -> DASPLossTerms | AuthorsLossTerms:
         """One gradient step of the DASP model on a batch of transitions; returns the (detached) loss terms.
 
         :param data: the transitions
@@ -152,12 +200,14 @@ class DASP(RORL):
         terms.objective.mean().backward()
         model.optimizer.step()
         model.n_updates += 1
-        return DASPLossTerms(*(term.detach() for term in terms))
+        return type(terms)(*(term.detach() for term in terms))
 
     @th.no_grad()
     def _set_dasp_tau(self) -> None:
-        """Set tau: the given number, or the median density loss of the model on dataset transitions."""
+        """Set tau of the paper's model: the given number, or the median density loss of the model on dataset
+        transitions."""
         model = self.policy.dasp_model
+        assert isinstance(model, DASPModel), "only the paper's DASP model has a threshold tau"
         if self.dasp_tau != "auto":
             model.set_tau(float(self.dasp_tau))
             return
@@ -182,19 +232,18 @@ class DASP(RORL):
             perturbed = self._perturb(batch.data.observations, self.policy_smooth_eps)
             dasp_model = self.policy.dasp_model
             with frozen(dasp_model):
-                score = dasp_model.score(perturbed, actions_hat)
-            terms["dasp_actor"] = -self.dasp_alpha * score.mean()
-            score = score.detach()
-            self._train_stats.update(
-                dasp_score=score.mean(),
-                safety_score=th.exp(score).mean(),
-                clipped_fraction=(score >= -dasp_model.tau).float().mean(),
-            )
+                penalty = dasp_model.penalty(perturbed, actions_hat)
+            # the penalty is lower where the data is dense: added, it pushes actions toward denser consequences
+            terms["dasp_actor"] = self.dasp_alpha * penalty.mean()
+            score = -penalty.detach()
+            self._train_stats.update(dasp_score=score.mean(), safety_score=th.exp(score).mean())
+            if dasp_model.clipped:  # the fraction of scores at the clip, where the term has no gradient
+                self._train_stats["clipped_fraction"] = (score >= -dasp_model.tau).float().mean()
         return terms
 
     def _q_smooth_reference(self, batch: TrainBatch, perturbed: th.Tensor, q_data: th.Tensor) -> th.Tensor:
-        """RORL's reference, lowered by ``dasp_critic_lambda`` times the DASP loss above tau at the perturbed state
-        and the dataset action (detached).
+        """RORL's reference, lowered by ``dasp_critic_lambda`` times the DASP model's critic penalty at the perturbed
+        state and the dataset action, detached (the paper's model: the loss above tau; the authors': R).
 
         :param batch: the step's batch
         :param perturbed: the perturbed states, (K * batch, obs_dim)
@@ -206,11 +255,11 @@ class DASP(RORL):
         dasp_model = self.policy.dasp_model
         with th.no_grad():
             actions = batch.data.actions.repeat(self.num_samples, 1)
-            excess = (dasp_model.density_loss(perturbed, actions) - dasp_model.tau).clamp(min=0)
+            excess = dasp_model.critic_penalty(perturbed, actions)
         self._train_stats["dasp_critic_penalty"] = excess.mean()
         return q_data - self.dasp_critic_lambda * excess.view(1, self.num_samples, -1)
 
     def _after_update(self, batch: TrainBatch) -> None:
-        """With ``dasp_finetune``, one step of the DASP model on the step's batch."""
-        if self.dasp_finetune and self.uses_dasp:
+        """When finetuning (:attr:`finetune`), one step of the DASP model on the step's batch."""
+        if self.finetune and self.uses_dasp:
             self._train_stats["dasp_model_loss"] = self._dasp_update(batch.data).total.mean()

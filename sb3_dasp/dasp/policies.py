@@ -13,13 +13,20 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
-from sb3_dasp.dasp.density import DASPModel
+from sb3_dasp.dasp.density import AUTHORS_BETA, DASP_MODELS, AuthorsDASPModel, BaseDASPModel, DASPModel
+
+#: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
+DEFAULT_HIDDEN_DIM = {"paper": 256, "authors": 750}
+#: Learning rate of the DASP model when ``dasp_learning_rate`` is not given, per ``dasp_model`` (the authors' 1e-4).
+DEFAULT_LEARNING_RATE = {"paper": 3e-4, "authors": 1e-4}
 
 
 class DASPPolicy(OfflineSACPolicy):
     """
-    Policy of DASP: the offline SAC actor and critic ensemble, and the DASP model (:class:`DASPModel`) with its own
-    optimizer. The DASP model is part of the policy, so it is saved with it and restored exactly by ``load``.
+    Policy of DASP: the offline SAC actor and critic ensemble, and the DASP model with its own optimizer: the
+    paper's (:class:`~sb3_dasp.dasp.density.DASPModel`, ``dasp_model="paper"``) or the authors' code's
+    (:class:`~sb3_dasp.dasp.density.AuthorsDASPModel`, ``dasp_model="authors"``). The DASP model is part of the
+    policy, so it is saved with it and restored exactly by ``load``.
 
     :param observation_space: observation space
     :param action_space: action space
@@ -37,11 +44,18 @@ class DASPPolicy(OfflineSACPolicy):
     :param optimizer_kwargs: its keyword arguments besides the learning rate (default: fused Adam)
     :param n_critics: number of critics in the ensemble
     :param share_features_extractor: whether actor and critics share the features extractor
-    :param dasp_hidden_dim: width of the DASP model's hidden layers
+    :param dasp_model: which DASP model, ``"paper"`` or ``"authors"`` (see the module's two model classes)
+    :param dasp_hidden_dim: width of the DASP model's hidden layers (None: 256 for the paper's model, 750 for the
+        authors')
     :param dasp_z_dim: size of the DASP model's latent code (None: twice the action size)
-    :param dasp_forward_model: the DASP model's forward model, ``"latent"`` (the paper) or ``"residual"``
-        (see :class:`DASPModel`)
-    :param dasp_learning_rate: learning rate of the DASP model
+    :param dasp_forward_model: the paper's model's forward model, ``"latent"`` (the paper) or ``"residual"``
+        (see :class:`~sb3_dasp.dasp.density.DASPModel`); the authors' model has its own and takes only ``"latent"``
+    :param dasp_learning_rate: learning rate of the DASP model (None: 3e-4 for the paper's model, the authors'
+        1e-4 for theirs)
+    :param dasp_beta: weight of the KL term of the authors' model (None: :data:`~sb3_dasp.dasp.density.AUTHORS_BETA`,
+        1, as in their code); the paper's model takes none
+    :param dasp_normalize_states: whether the authors' model normalises states with the dataset's mean and std
+        (False: raw states, as their code); the paper's model always normalises
     """
 
     def __init__(
@@ -62,13 +76,35 @@ class DASPPolicy(OfflineSACPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 10,
         share_features_extractor: bool = False,
-        dasp_hidden_dim: int = 256,
+        dasp_model: str = "paper",
+        dasp_hidden_dim: int | None = None,
         dasp_z_dim: int | None = None,
         dasp_forward_model: str = "latent",
-        dasp_learning_rate: float = 3e-4,
+        dasp_learning_rate: float | None = None,
+        dasp_beta: float | None = None,
+        dasp_normalize_states: bool = True,
     ):
-        self.dasp_hidden_dim, self.dasp_z_dim, self.dasp_learning_rate = dasp_hidden_dim, dasp_z_dim, dasp_learning_rate
+        if dasp_model not in DASP_MODELS:
+            raise ValueError(f"dasp_model={dasp_model!r} is not one of {DASP_MODELS}")
+        if dasp_model == "authors" and dasp_forward_model != "latent":
+            raise ValueError(
+                f"dasp_forward_model={dasp_forward_model!r} is for the paper's DASP model: the authors' model "
+                "predicts s' with its own latent forward model (leave dasp_forward_model at 'latent')"
+            )
+        if dasp_model == "paper" and dasp_beta is not None:
+            raise ValueError(f"dasp_beta={dasp_beta} is the KL weight of the authors' model: pass dasp_model='authors'")
+        if dasp_model == "paper" and not dasp_normalize_states:
+            raise ValueError("dasp_normalize_states=False is for the authors' model: the paper's always normalises")
+        # the variant's defaults fill in what is not given, so the saved constructor parameters are explicit
+        self.dasp_model_kind = dasp_model
+        self.dasp_hidden_dim = DEFAULT_HIDDEN_DIM[dasp_model] if dasp_hidden_dim is None else dasp_hidden_dim
+        self.dasp_z_dim = dasp_z_dim
         self.dasp_forward_model = dasp_forward_model
+        self.dasp_learning_rate = (
+            DEFAULT_LEARNING_RATE[dasp_model] if dasp_learning_rate is None else dasp_learning_rate
+        )
+        self.dasp_beta = AUTHORS_BETA if dasp_model == "authors" and dasp_beta is None else dasp_beta
+        self.dasp_normalize_states = dasp_normalize_states
         super().__init__(
             observation_space,
             action_space,
@@ -90,28 +126,52 @@ class DASPPolicy(OfflineSACPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
+        assert self.observation_space.shape is not None  # a flat Box, checked against the dataset
         obs_dim = int(np.prod(self.observation_space.shape))
         # drawn from a fork of the random stream, which then goes on as for RORL's policy: with its terms off,
         # DASP trains exactly as RORL does
         with th.random.fork_rng(devices=[]):
-            self.dasp_model = DASPModel(
+            self.dasp_model = self._make_dasp_model(obs_dim, get_action_dim(self.action_space)).to(self.device)
+        # SB3 types optimizer_class as the base Optimizer, whose constructor takes no learning rate
+        self.dasp_model.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.dasp_model.parameters(), lr=self.dasp_learning_rate, **self.optimizer_kwargs
+        )
+
+    def _make_dasp_model(self, obs_dim: int, action_dim: int) -> BaseDASPModel:
+        """The DASP model that ``dasp_model`` names, with the policy's sizes.
+
+        :param obs_dim: state size
+        :param action_dim: action size
+        :return: the (untrained) model
+        """
+        if self.dasp_model_kind == "authors":
+            assert self.dasp_beta is not None
+            return AuthorsDASPModel(
                 obs_dim,
-                get_action_dim(self.action_space),
+                action_dim,
                 hidden_dim=self.dasp_hidden_dim,
                 z_dim=self.dasp_z_dim,
-                forward_model=self.dasp_forward_model,
-            ).to(self.device)
-        self.dasp_model.optimizer = self.optimizer_class(  # type: ignore[assignment]
-            self.dasp_model.parameters(), lr=self.dasp_learning_rate, **self.optimizer_kwargs
+                beta=self.dasp_beta,
+                normalize_states=self.dasp_normalize_states,
+            )
+        return DASPModel(
+            obs_dim,
+            action_dim,
+            hidden_dim=self.dasp_hidden_dim,
+            z_dim=self.dasp_z_dim,
+            forward_model=self.dasp_forward_model,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
+            dasp_model=self.dasp_model_kind,
             dasp_hidden_dim=self.dasp_hidden_dim,
             dasp_z_dim=self.dasp_z_dim,
             dasp_forward_model=self.dasp_forward_model,
             dasp_learning_rate=self.dasp_learning_rate,
+            dasp_beta=self.dasp_beta,
+            dasp_normalize_states=self.dasp_normalize_states,
         )
         return data
 

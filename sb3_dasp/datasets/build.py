@@ -14,7 +14,7 @@ import time
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import minari
@@ -28,8 +28,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac.policies import Actor
 
 from sb3_dasp.common.atomic import atomic_save
@@ -86,7 +88,7 @@ class CheckpointEvalCallback(BaseCallback):
         every: int,
         out_dir: str | Path,
         prefix: str,
-        eval_env: gym.Env,
+        eval_env: gym.Env | VecEnv,
         n_eval_episodes: int = 10,
         save_replay_buffer: bool = False,
         verbose: int = 0,
@@ -113,7 +115,7 @@ class CheckpointEvalCallback(BaseCallback):
         stem = self.out_dir / f"{self.prefix}-{self.num_timesteps}"
         atomic_save(f"{stem}.zip", self.model.save)  # a killed run leaves whole checkpoints only
         if self.save_replay_buffer:
-            atomic_save(f"{stem}-replay_buffer.pkl", self.model.save_replay_buffer)
+            atomic_save(f"{stem}-replay_buffer.pkl", cast(OffPolicyAlgorithm, self.model).save_replay_buffer)
         mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes, deterministic=True)
         with self.csv_path.open("a", newline="") as file:
             csv.writer(file).writerow([self.num_timesteps, f"{mean:.1f}", f"{std:.1f}", int(time.time())])
@@ -177,7 +179,8 @@ def export_policy(checkpoint: str | Path, out_path: str | Path) -> Path:
     :return: ``out_path``.
     """
     out = Path(out_path)
-    atomic_save(out, SAC.load(checkpoint, device="cpu").actor.save)
+    # SB3 annotates BaseModel.save(path: str), but th.save, which it calls, takes the file object as well
+    atomic_save(out, SAC.load(checkpoint, device="cpu").actor.save)  # type: ignore[arg-type]
     return out
 
 
@@ -227,7 +230,7 @@ def load_policy(policy: PolicyLike, env_id: str = "Hopper-v5") -> SAC | Actor | 
         )
     with path.open("rb") as file:  # an SB3 model zip has a "data" member, a torch file (the actor) does not
         is_model = zipfile.is_zipfile(file) and "data" in zipfile.ZipFile(file).namelist()
-    model = SAC.load(path, device="cpu") if is_model else Actor.load(path, device="cpu")
+    model = SAC.load(path, device="cpu") if is_model else Actor.load(str(path), device="cpu")
     env = gym.make(env_id)
     for name in ("observation_space", "action_space"):
         if getattr(model, name) != getattr(env, name):
@@ -256,7 +259,7 @@ def env_reference_scores(
             f"Got ref_min_score={ref_min_score} and ref_max_score={ref_max_score}: give both or neither "
             "(neither uses D4RL's references for Hopper, HalfCheetah, Walker2d and Ant)."
         )
-    if ref_min_score is not None:
+    if ref_min_score is not None and ref_max_score is not None:
         return float(ref_min_score), float(ref_max_score), "given"
     name = gym.envs.registration.parse_env_id(env_id)[1]
     if name in D4RL_REF_SCORES:
@@ -416,7 +419,9 @@ def rollout(
     """
     observations, _ = envs.reset(seed=seed)
     envs.action_space.seed(seed)
-    running = [([obs], [], [], [], [], seed + i) for i, obs in enumerate(observations)]
+    running: list[tuple[list, list, list, list, list, int | None]] = [
+        ([obs], [], [], [], [], seed + i) for i, obs in enumerate(observations)
+    ]
     done = 0
     while done < n_transitions:
         if policy is None:

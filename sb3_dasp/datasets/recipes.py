@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from sb3_dasp.datasets.build import collect, combine, mix, replay, subset
 from sb3_dasp.datasets.publish import check_new_dataset_id
@@ -83,7 +84,7 @@ def hopper_recipe(
     for dataset_id in ids.values():
         check_new_dataset_id(dataset_id, force)
 
-    common = {"n_envs": n_envs, "force": force}
+    common: dict[str, Any] = {"n_envs": n_envs, "force": force}
     collect("Hopper-v5", ids["random"], "random", size=size, seed=seed, **common)
     collect("Hopper-v5", ids["medium"], checkpoint[medium_steps], size=size, seed=seed + 1, **common)
     collect("Hopper-v5", ids["expert"], checkpoint[expert_steps], size=size, seed=seed + 2, **common)

@@ -1,0 +1,40 @@
+"""Plain helpers shared by the tests: tiny Minari datasets rolled out with Minari's own DataCollector, and the
+behaviour policy of the point-mass data (the fixtures built on them are in ``conftest.py``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import minari
+import numpy as np
+
+import tests.toy_envs  # noqa: F401  (registers the toy environments)
+
+
+def collect(
+    env_id: str,
+    dataset_id: str,
+    policy: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+    n_steps: int = 500,
+    seed: int = 0,
+    **create_kwargs,
+) -> minari.MinariDataset:
+    """Roll out ``policy(obs, rng)`` (uniform random actions when None) for ``n_steps`` into a Minari dataset."""
+    env = minari.DataCollector(gym.make(env_id))
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(n_steps):
+        action = env.action_space.sample() if policy is None else policy(obs, rng)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:  # Minari would seed an unseeded reset at random: keep the seeded stream
+            obs, _ = env.reset(options={"minari_autoseed": False})
+    dataset = env.create_dataset(dataset_id, algorithm_name="tests", **create_kwargs)
+    env.close()
+    return dataset
+
+
+def point_mass_policy(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The behaviour policy of the point-mass data: steer toward the origin, with a little noise."""
+    return np.clip(-obs + 0.05 * rng.standard_normal(2), -1, 1).astype(np.float32)
