@@ -48,8 +48,8 @@ def get_dataset(dataset_id: str, collect_size: int, seed: int) -> tuple[minari.M
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dataset", default="mujoco/hopper/medium-v0", help="Minari dataset id")
-    parser.add_argument("--steps", type=int, default=15_000, help="gradient steps of offline RL")
-    parser.add_argument("--pretrain-steps", type=int, default=5_000, help="gradient steps of DASP pretraining")
+    parser.add_argument("--steps", type=int, default=8_000, help="gradient steps of offline RL")
+    parser.add_argument("--pretrain-steps", type=int, default=3_000, help="gradient steps of DASP pretraining")
     parser.add_argument("--collect", type=int, default=100_000, help="transitions of the local fallback dataset")
     parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
     parser.add_argument(
