@@ -1,6 +1,6 @@
-"""Collection speed of ``sb3_dasp.datasets.build.collect``: transitions per second, written to disk included.
+"""Collection speed of ``sb3_dasp.datasets.collect``: transitions per second, written to disk included.
 
-Usage: ``python benchmarks/collect_speed.py [--policy medium] [--size 100000] [--n-envs 8 16]``. Prints one line per
+Usage: ``python -m benchmarks.collect_speed [--policy medium] [--size 100000] [--n-envs 8 16]``. Prints one line per
 vector size and appends them, with the command and the machine, to ``benchmarks/results/collect_speed.txt``.
 """
 
@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shlex
 import sys
 import tempfile
@@ -17,22 +16,9 @@ from pathlib import Path
 
 import torch as th
 
-from sb3_dasp.datasets.build import collect
-
-
-def machine() -> str:
-    """
-    Describe the machine: CPU model, number of cores, load average, Python and PyTorch versions.
-
-    :return: One line.
-    """
-    cpu = platform.processor() or platform.machine()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        models = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if "model name" in line]
-        cpu = models[0] if models else cpu
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    return f"{cpu}, {os.cpu_count()} cores (load {load}), Python {platform.python_version()}, torch {th.__version__}"
+from benchmarks.common import machine_description
+from sb3_dasp.common.atomic import atomic_append
+from sb3_dasp.datasets import collect
 
 
 def main() -> None:
@@ -48,7 +34,10 @@ def main() -> None:
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    lines = [f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: python {shlex.join(sys.argv)}", machine()]
+    lines = [
+        f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: python {shlex.join(sys.argv)}",
+        machine_description(),
+    ]
     with tempfile.TemporaryDirectory() as folder:
         os.environ["MINARI_DATASETS_PATH"] = folder
         for n_envs in args.n_envs:
@@ -61,8 +50,7 @@ def main() -> None:
                 f"transitions ({dataset.total_episodes} episodes) in {seconds:.1f} s = {rate:.0f} transitions/s"
             )
             print(lines[-1], flush=True)
-    with open(args.out, "a") as file:
-        file.write("\n".join(lines) + "\n")
+    atomic_append(args.out, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

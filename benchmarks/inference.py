@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_dasp.common.atomic import atomic_append
+
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("predict", "torchscript", "onnx")
 OBS_DIM, ACT_DIM = 11, 3
@@ -288,8 +290,7 @@ def main() -> None:
         "results": results,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as out:
-        out.write(json.dumps(record) + "\n")
+    atomic_append(args.out, json.dumps(record) + "\n")
 
 
 if __name__ == "__main__":

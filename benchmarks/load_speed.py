@@ -6,9 +6,10 @@
 ``--synthetic N`` first writes N random Hopper-sized transitions (float64 observations, as Hopper-v5 stores them)
 with Minari's writer into a temporary directory, in episodes of ``--episode-length`` steps: 22 is the mean length
 of a random Hopper policy's episodes, 1000 that of a good policy. ``--compare-minari`` also times Minari's own
-episode reader (``iterate_episodes``) over the same dataset, which is how the buffer used to be filled. The raw size
-is that of the float32 transitions (s, a, r, s', done); the ratio is the buffer's arrays over it. The figures are
-printed and appended to ``--out`` (JSON lines).
+episode reader (``iterate_episodes``) over the same dataset: the buffer reads HDF5 files directly and takes that
+reader for the other formats. The raw size is that of the float32 transitions (s, a, r, s', done); the ratio is the
+buffer's arrays over it. The figures are printed and appended to ``--out`` (JSON lines); the recorded ones are in
+``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ from pathlib import Path
 import minari
 import numpy as np
 
-from benchmarks.run import machine_description
+from benchmarks.common import machine_description
 from benchmarks.throughput import hopper_sized_dataset
+from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.datasets import resolve_dataset
 
@@ -83,8 +85,7 @@ def main() -> None:
         result.update(measure(dataset, args.compare_minari))
     result["machine"] = machine_description()
     print(json.dumps(result))
-    with open(args.out, "a") as out:
-        out.write(json.dumps(result) + "\n")
+    atomic_append(args.out, json.dumps(result) + "\n")
 
 
 if __name__ == "__main__":

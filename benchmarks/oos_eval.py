@@ -22,14 +22,9 @@ from typing import Any
 
 import torch as th
 
-from benchmarks.run import (
-    finished_cells,
-    load_cell_model,
-    machine_description,
-    oos_table,
-    refuse_overwrite,
-    write_oos_csv,
-)
+from benchmarks.common import finished_cells, load_cell_model, machine_description, refuse_overwrite
+from benchmarks.report import oos_table, write_oos_csv
+from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.oos import evaluate_oos
 
@@ -79,7 +74,8 @@ def main(argv: list[str] | None = None) -> str:
         f"{args.episodes} episodes per condition, final models of {len(results)} cells.\n\n"
         f"Machine: {machine_description()}\n\n{oos_table(results)}"
     )
-    stem.with_suffix(".md").write_text(text)
+    with atomic_write(stem.with_suffix(".md"), "w") as file:
+        file.write(text)
     print(text)
     return text
 

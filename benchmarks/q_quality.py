@@ -26,7 +26,8 @@ import minari
 import numpy as np
 import torch as th
 
-from benchmarks.run import finished_cells, load_cell_model, machine_description, mean_std, refuse_overwrite
+from benchmarks.common import finished_cells, load_cell_model, machine_description, mean_std, refuse_overwrite
+from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.datasets import resolve_dataset
 
@@ -129,7 +130,8 @@ def main(argv: list[str] | None = None) -> str:
             f"{mean_std(column['corr'], digits=2)} |"
         )
     report = "\n".join(lines) + "\n"
-    out.write_text(report)
+    with atomic_write(out, "w") as file:
+        file.write(report)
     print(report)
     return report
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch as th
 
 from sb3_dasp import DASP
+from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.datasets import resolve_dataset
 
 
@@ -70,9 +71,7 @@ def main() -> None:
         "machine": platform.machine(),
         "torch": th.__version__,
     }
-    with open(args.out, "a") as out:
-        for line in [header, *rows]:
-            out.write(json.dumps(line) + "\n")
+    atomic_append(args.out, "".join(json.dumps(line) + "\n" for line in [header, *rows]))
 
 
 if __name__ == "__main__":

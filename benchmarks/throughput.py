@@ -79,6 +79,7 @@ from stable_baselines3.common.logger import configure
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.precision import cpu_has_amx, resolve_precision
 from sb3_dasp.presets import preset
 
@@ -624,9 +625,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         )
     if not goals:
         print(f"goal: no row of {', '.join(GOAL_CONFIGS)} at K={GOAL_K} in this run")
-    with open(args.out, "a") as out:
-        for line in lines:
-            out.write(json.dumps(line) + "\n")
+    atomic_append(args.out, "".join(json.dumps(line) + "\n" for line in lines))
     return lines
 
 

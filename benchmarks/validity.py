@@ -7,7 +7,7 @@ forward model, the paper's, or with `--forward-model residual` the residual one)
 
     python -m benchmarks.validity --behavior-dir ../shared/behavior --size 200000 --pretrain-steps 30000
 
-The dataset (medium and expert checkpoints, half each) is built with ``sb3_dasp.datasets.build.collect`` when it
+The dataset (medium and expert checkpoints, half each) is built with ``sb3_dasp.datasets.collect`` when it
 is not stored yet. Prints a markdown table and writes it with the settings to ``--out`` (JSON), which must not
 exist yet (``--overwrite`` replaces it).
 """
@@ -25,12 +25,12 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
-from benchmarks.run import machine_description, refuse_overwrite
+from benchmarks.common import machine_description, refuse_overwrite
 from sb3_dasp import DASP
+from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.precision import PRECISIONS
-from sb3_dasp.dasp.density import FORWARD_MODELS
-from sb3_dasp.datasets import resolve_dataset
-from sb3_dasp.datasets.build import collect
+from sb3_dasp.dasp.density import DASP_MODELS, FORWARD_MODELS
+from sb3_dasp.datasets import collect, resolve_dataset
 
 
 def simulate_next(env: gym.Env, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -49,6 +49,20 @@ def simulate_next(env: gym.Env, observations: np.ndarray, actions: np.ndarray) -
     return next_obs
 
 
+def dasp_policy_kwargs(args: argparse.Namespace) -> dict:
+    """The DASP model's policy arguments of the command line.
+
+    :param args: the parsed arguments
+    :return: ``policy_kwargs`` for ``DASP``
+    """
+    kwargs: dict = {"dasp_z_dim": args.z_dim, "dasp_model": args.dasp_model}
+    if args.dasp_model == "paper":
+        kwargs["dasp_forward_model"] = args.forward_model
+    elif args.raw_states:
+        kwargs["dasp_normalize_states"] = False
+    return kwargs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--behavior-dir", default="../shared/behavior")
@@ -62,6 +76,10 @@ def main() -> None:
     parser.add_argument(
         "--forward-model", choices=FORWARD_MODELS, default="latent", help="the DASP model's forward model"
     )
+    parser.add_argument(
+        "--dasp-model", choices=DASP_MODELS, default="paper", help="which DASP model (policy_kwargs dasp_model)"
+    )
+    parser.add_argument("--raw-states", action="store_true", help="the authors' model on raw states, as their code")
     parser.add_argument(
         "--precision", choices=PRECISIONS, default="fp32", help="precision of the DASP model's pretraining"
     )
@@ -83,7 +101,7 @@ def main() -> None:
         "MlpPolicy",
         dataset=dataset,
         dasp_pretrain_steps=args.pretrain_steps,
-        policy_kwargs=dict(dasp_z_dim=args.z_dim, dasp_forward_model=args.forward_model),
+        policy_kwargs=dasp_policy_kwargs(args),
         precision=args.precision,
         seed=args.seed,
     )
@@ -124,15 +142,20 @@ def main() -> None:
     print(", ".join(f"{k}: {v:.2f}" for k, v in ratios.items()))
     result = {
         "command": "python -m benchmarks.validity "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "overwrite"),
+        + " ".join(
+            f"--{k.replace('_', '-')}" + ("" if isinstance(v, bool) else f" {v}")
+            for k, v in vars(args).items()
+            if k != "overwrite" and v is not False
+        ),
         "dataset": f"{args.dataset} ({dataset.total_steps} transitions: {args.medium} and {args.expert})",
-        "tau": dasp_model.tau.item(),
+        "tau": dasp_model.tau.item() if args.dasp_model == "paper" else None,  # the authors' model has no clip
         "scores": scores,
         "ratios": ratios,
         "machine": machine_description(),
         "minutes": round((time.time() - start) / 60, 1),
     }
-    Path(args.out).write_text(json.dumps(result, indent=2))
+    with atomic_write(args.out, "w") as file:
+        file.write(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

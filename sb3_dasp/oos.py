@@ -33,16 +33,15 @@ OOS_MODES = ("freeze", "push")
 FREEZE_STEPS = {"slight": 5, "moderate": 10, "large": 15}
 
 #: Force of the ``"push"`` mode, as a multiple of the robot's weight ``m * g`` (``model.body_subtreemass`` of the
-#: torso, the root of the robot), per level. With the default 5 steps, backwards:
+#: torso, the root of the robot), per level. With the default 5 steps, backwards, that is:
 #:
-#: - Hopper-v5 (15.8 kg; 5 steps = 0.04 s): 77.6 / 155.2 / 310.4 N. On SB3 SAC experts of Hopper-v5 (returns
-#:   3200-3340, checkpoints 225k/300k/350k/400k of shared/behavior, 2 seeds each), the push cut the torso's forward
-#:   speed (2.64 m/s, 400k) by 0.52 / 0.90 / 1.88 m/s; falls within the episode: 0/8, 4/8, 7/8 (0.5x cost under 3%
-#:   of the return; 1.5x fell in 2/8, 3x in 8/8).
-#: - Walker2d-v5 (23.7 kg; 0.04 s): 116.1 / 232.3 / 464.5 N; with random actions the torso's speed changed by
-#:   0.78 / 1.55 / 3.01 m/s (no trained policy was at hand to measure falls).
-#: - HalfCheetah-v5 (14.0 kg; 5 steps = 0.25 s, six times longer): 68.7 / 137.3 / 274.7 N; with random actions the
-#:   speed changed by 0.87 / 1.96 / 4.13 m/s. HalfCheetah never terminates: a push only costs speed.
+#: - Hopper-v5 (15.8 kg; 5 steps = 0.04 s): 77.6 / 155.2 / 310.4 N.
+#: - Walker2d-v5 (23.7 kg; 0.04 s): 116.1 / 232.3 / 464.5 N.
+#: - HalfCheetah-v5 (14.0 kg; 5 steps = 0.25 s, six times longer): 68.7 / 137.3 / 274.7 N. HalfCheetah never
+#:   terminates: a push only costs speed.
+#:
+#: The levels are graded so that a trained Hopper-v5 policy rarely falls at ``"slight"`` and mostly falls at
+#: ``"large"``; the calibration (speed lost and falls per level) is in ``benchmarks/RESULTS.md``.
 PUSH_WEIGHT_MULTIPLES = {"slight": 0.5, "moderate": 1.0, "large": 2.0}
 
 

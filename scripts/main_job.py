@@ -21,8 +21,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dasp import DASP
-from sb3_dasp.datasets import DatasetNotFoundError, resolve_dataset
-from sb3_dasp.datasets.build import collect
+from sb3_dasp.datasets import DatasetNotFoundError, collect, resolve_dataset
 from sb3_dasp.evaluation import evaluate_normalized
 from sb3_dasp.presets import preset
 

@@ -8,7 +8,7 @@ import pytest
 import torch as th
 
 import tests.toy_envs  # noqa: F401  (registers the toy environments)
-from tests.helpers import collect, point_mass_policy
+from tests.helpers import HOPPER_REFS, collect, point_mass_policy
 
 
 @pytest.fixture(autouse=True)
@@ -30,4 +30,4 @@ def point_dataset() -> minari.MinariDataset:
 
 @pytest.fixture
 def hopper_dataset() -> minari.MinariDataset:
-    return collect("Hopper-v5", "test/hopper/random-v0", n_steps=300, ref_min_score=-20.272305, ref_max_score=3234.3)
+    return collect("Hopper-v5", "test/hopper/random-v0", n_steps=300, **HOPPER_REFS)

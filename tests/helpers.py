@@ -10,6 +10,10 @@ import minari
 import numpy as np
 
 import tests.toy_envs  # noqa: F401  (registers the toy environments)
+from sb3_dasp.datasets import D4RL_REF_SCORES
+
+#: D4RL's Hopper reference scores, as dataset metadata (``ref_min_score`` / ``ref_max_score``).
+HOPPER_REFS = dict(zip(("ref_min_score", "ref_max_score"), D4RL_REF_SCORES["Hopper"], strict=True))
 
 
 def collect(

@@ -1,4 +1,4 @@
-"""Tests of the dataset builders (``sb3_dasp.datasets.build``, ``recipes`` and the CLI), on a tiny scale."""
+"""Tests of the dataset builders (``sb3_dasp.datasets``: rollout, transforms, recipes, the CLI), on a tiny scale."""
 
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ import pytest
 import torch as th
 from stable_baselines3 import SAC
 
-from sb3_dasp.datasets.__main__ import main
-from sb3_dasp.datasets.build import (
+from sb3_dasp.datasets import (
     D4RL_REF_SCORES,
     collect,
     combine,
@@ -22,9 +21,10 @@ from sb3_dasp.datasets.build import (
     load_policy,
     mix,
     replay,
-    shipped_policy_path,
     subset,
 )
+from sb3_dasp.datasets.__main__ import main
+from sb3_dasp.datasets.behavior import shipped_policy_path
 from sb3_dasp.datasets.recipes import hopper_recipe
 
 REFS = ["--ref-min-score", "-1200", "--ref-max-score", "0"]

@@ -28,7 +28,7 @@ from stable_baselines3.common import save_util
 from stable_baselines3.common.logger import configure
 
 import sb3_dasp.evaluation as evaluation
-from sb3_dasp.common.atomic import AtomicWriteError, atomic_save, atomic_write
+from sb3_dasp.common.atomic import AtomicWriteError, atomic_append, atomic_save, atomic_write
 from sb3_dasp.datasets import DatasetBusyError, DatasetIntegrityError, DatasetNotFoundError, resolve_dataset
 from sb3_dasp.datasets.__main__ import main
 from sb3_dasp.datasets.publish import DatasetLock
@@ -367,3 +367,18 @@ def test_atomic_save_sb3_suffix_mode_and_stale_temporaries(tmp_path: Path) -> No
     umask = os.umask(0)
     os.umask(umask)
     assert (stale.parent / "model.zip").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_atomic_append_adds_whole_lines_or_nothing(tmp_path, monkeypatch):
+    log = tmp_path / "results.jsonl"
+    atomic_append(log, '{"a": 1}\n')
+    atomic_append(log, '{"b": 2}\n')
+    assert log.read_text() == '{"a": 1}\n{"b": 2}\n'
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(AtomicWriteError, match="results.jsonl: the disk is full"):
+        atomic_append(log, '{"c": 3}\n')
+    assert log.read_text() == '{"a": 1}\n{"b": 2}\n' and sorted(p.name for p in tmp_path.iterdir()) == [log.name]

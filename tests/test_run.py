@@ -12,12 +12,11 @@ import minari
 import numpy as np
 import pytest
 
-from benchmarks import load_speed, oos_eval, q_quality, run
+from benchmarks import common, load_speed, oos_eval, q_quality, report, run
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.presets import preset
-from tests.helpers import collect
+from tests.helpers import HOPPER_REFS, collect
 
-HOPPER_REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}
 TINY = ["--budget", "40", "--eval-freq", "20", "--eval-episodes", "1", "--n-critics", "2", "--pretrain-steps", "5"]
 
 
@@ -30,7 +29,7 @@ def hopper_ids() -> list[str]:
 
 
 def _results(out: Path) -> dict[Path, float]:
-    return {path: path.stat().st_mtime_ns for path in (out / "cells").rglob(run.RESULT_FILE)}
+    return {path: path.stat().st_mtime_ns for path in (out / "cells").rglob(common.RESULT_FILE)}
 
 
 def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
@@ -125,33 +124,33 @@ def test_oos_table_leaves_out_unperturbed_seeds():
         return {"dataset": "d", "config": "c", "seed": seed, "evaluations": evaluations, "steps_per_second": 1.0,
                 "oos": [clean, *rows]}  # fmt: skip
 
-    text = run.markdown_tables([result(0, 1.0, 50.0), result(1, 0.0, 0.0)])
+    text = report.markdown_tables([result(0, 1.0, 50.0), result(1, 0.0, 0.0)])
     assert "| d | c | 2 | 10.0 ± 0.0 | 50.0 ± 0.0 (1) |" in text and text.rstrip().endswith("| 0.50 |")
-    assert "| - |" in run.markdown_tables([result(0, 0.0, 0.0)])
+    assert "| - |" in report.markdown_tables([result(0, 0.0, 0.0)])
 
 
 def test_config_algorithm():
     medium, mix = "local/walker2d/medium-v0", "bench/hopper/expert-random70-v0"
-    algo, kwargs = run.config_algorithm("dasp", medium)
+    algo, kwargs = common.config_algorithm("dasp", medium)
     assert algo is DASP and kwargs == preset("walker2d-medium", "dasp")
-    assert run.config_algorithm("rorl-oos", medium) == (RORL, preset("walker2d-medium-oos", "rorl"))
-    assert run.config_algorithm("rorl", mix) == (RORL, preset("hopper-medium", "rorl"))  # no preset for the mix
-    algo, kwargs = run.config_algorithm("dasp-a0.5-k4-res", medium)
+    assert common.config_algorithm("rorl-oos", medium) == (RORL, preset("walker2d-medium-oos", "rorl"))
+    assert common.config_algorithm("rorl", mix) == (RORL, preset("hopper-medium", "rorl"))  # no preset for the mix
+    algo, kwargs = common.config_algorithm("dasp-a0.5-k4-res", medium)
     assert kwargs == {
         **preset("walker2d-medium", "dasp"),
         "dasp_alpha": 0.5,
         "num_samples": 4,
         "policy_kwargs": {"dasp_forward_model": "residual"},
     }
-    assert run.config_algorithm("sacn", medium) == (SACN, {})
-    assert run.config_algorithm("edac", medium) == (EDAC, {})
-    assert run.config_algorithm("td3bc", medium) is None
+    assert common.config_algorithm("sacn", medium) == (SACN, {})
+    assert common.config_algorithm("edac", medium) == (EDAC, {})
+    assert common.config_algorithm("td3bc", medium) is None
     for config, match in (("cql", "Unknown"), ("dasp-res-a10", "Unknown"), ("sacn-k4", "need rorl"),
                           ("rorl-a3", "need dasp"), ("edac-res", "need dasp")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
-            run.config_algorithm(config, medium)
+            common.config_algorithm(config, medium)
     with pytest.raises(ValueError, match="No preset for dataset 'local/ant/medium-v0'"):
-        run.config_algorithm("rorl", "local/ant/medium-v0")
+        common.config_algorithm("rorl", "local/ant/medium-v0")
 
 
 def test_presets():

@@ -20,7 +20,7 @@ from optuna.trial import TrialState
 from sb3_dasp import DASP
 from sb3_dasp.presets import apply_preset
 from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, ZOO_ALGOS, OfflineExperimentManager, main
-from tests.helpers import collect
+from tests.helpers import HOPPER_REFS, collect
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).
@@ -32,7 +32,7 @@ CONFIGS = {
 }
 #: Keys the zoo consumes itself; every other key of a configuration goes to the algorithm's constructor.
 ZOO_KEYS = {"n_timesteps", "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
-REFS = {"ref_min_score": -20.272305, "ref_max_score": 3234.3}  # D4RL's Hopper references
+REFS = HOPPER_REFS
 STEPS = 100
 #: Tiny settings for every algorithm (the RORL presets' K and ensemble made small).
 TINY = ["batch_size:32", "n_critics:2", "policy_kwargs:dict(net_arch=[32,32])"]

@@ -239,3 +239,22 @@ def atomic_save(
     with atomic_write(target, "wb", fsync=fsync) as file:
         writer(file)  # type: ignore[arg-type]  # typed IO[Any], an io.BufferedWriter in "wb" mode
     return target
+
+
+def atomic_append(path: PathLike, text: str) -> None:
+    """
+    Add ``text`` at the end of a text file atomically: the file is rewritten aside with the text added and renamed
+    over ``path``, so a reader (or a kill) finds either the previous lines or all of them, never a partial line.
+    Meant for the small logs of results the benchmarks keep (JSON lines).
+
+    :param path: The file (created if missing).
+    :param text: What to add, usually whole lines ending with a newline.
+    :raises AtomicWriteError: When the file cannot be written (the previous file is unchanged).
+    """
+    target = Path(path)
+    try:
+        previous = target.read_text(encoding="utf-8") if target.exists() else ""
+    except OSError as error:
+        raise write_error(target, error, "read") from error
+    with atomic_write(target, "w") as file:
+        file.write(previous + text)

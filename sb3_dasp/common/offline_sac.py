@@ -20,7 +20,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.common.policies import MlpPolicy, OfflineActor, OfflineSACPolicy
-from sb3_dasp.common.precision import PRECISIONS, resolve_precision
+from sb3_dasp.common.precision import check_precision, resolve_precision
 from sb3_dasp.common.validation import check_ent_coef, check_number
 from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
 
@@ -108,8 +108,7 @@ class OfflineSAC(SAC):
         if target_entropy != "auto":
             check_number("target_entropy", target_entropy)
         check_number("n_critics", n_critics, 1, integer=True)
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision={precision!r} is not one of {PRECISIONS}")
+        check_precision(precision)
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("n_critics", n_critics) != n_critics:
             raise ValueError(

@@ -20,6 +20,16 @@ def cpu_has_amx() -> bool:
         return False
 
 
+def check_precision(precision: str) -> None:
+    """Refuse a precision argument that is not one of :data:`PRECISIONS`.
+
+    :param precision: the argument
+    :raises ValueError: naming the value and the choices
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r} is not one of {PRECISIONS}")
+
+
 def resolve_precision(precision: str, device: th.device) -> str:
     """Turn a precision argument into the precision that runs on ``device``.
 
@@ -30,8 +40,7 @@ def resolve_precision(precision: str, device: th.device) -> str:
     :param device: the device the networks live on
     :return: ``"fp32"`` or ``"bf16"``
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision={precision!r} is not one of {PRECISIONS}")
+    check_precision(precision)
     if precision != "auto":
         return precision
     if device.type == "cuda":

@@ -9,9 +9,11 @@ from collections.abc import Sequence
 import torch as th
 from minari import MinariDataset
 
-from sb3_dasp.datasets.build import collect, combine, export_policy, mix, replay, subset, train_behavior
+from sb3_dasp.datasets.behavior import export_policy, train_behavior
 from sb3_dasp.datasets.publish import DatasetBusyError
 from sb3_dasp.datasets.recipes import hopper_recipe
+from sb3_dasp.datasets.rollout import collect
+from sb3_dasp.datasets.transforms import combine, mix, replay, subset
 
 
 def make_parser() -> argparse.ArgumentParser:

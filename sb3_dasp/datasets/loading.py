@@ -87,10 +87,10 @@ def check_dataset_files(
 
     The metadata must name ``dataset_id``; for the HDF5 format, the file must open and hold exactly the groups
     ``episode_0`` ... ``episode_<total_episodes - 1>``, whose rewards add up to ``total_steps`` (``deep`` only:
-    that opens every group, about 3 s per 45,000 episodes where the names alone take 0.1 s). A dataset built
-    by this package (``provenance`` procedure collect, mix or subset) must also hold the ``size`` it was built
-    for: an interrupted build of an earlier version left such datasets partial. Other formats (arrow) are checked
-    on their metadata only.
+    that opens every group, a cost per episode, where the group names come from one listing of the file).
+    A dataset built by this package (``provenance`` procedure collect, mix or subset) must also hold the ``size``
+    it was built for, which catches a dataset cut short whose metadata agrees with its files. Other formats
+    (arrow) are checked on their metadata only.
 
     :param data_path: the dataset's ``data`` folder (``<MINARI_DATASETS_PATH>/<dataset_id>/data``)
     :param dataset_id: the id the dataset should have
@@ -198,7 +198,7 @@ def resolve_dataset(dataset: str | MinariDataset, download: bool = True) -> Mina
     """Return a Minari dataset from an id or a dataset object.
 
     A local dataset (under ``$MINARI_DATASETS_PATH``) is loaded directly and its files are checked against its
-    metadata (:func:`check_dataset`: counts and group names, 0.1 s for 45,000 episodes). Otherwise, with
+    metadata (:func:`check_dataset`: counts and group names, not the episodes' arrays). Otherwise, with
     ``download=True``, the dataset is downloaded from Minari's remote, after a quick check that the remote can be
     reached.
 

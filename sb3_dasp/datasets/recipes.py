@@ -6,8 +6,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_dasp.datasets.build import collect, combine, mix, replay, subset
 from sb3_dasp.datasets.publish import check_new_dataset_id
+from sb3_dasp.datasets.rollout import collect
+from sb3_dasp.datasets.transforms import combine, mix, replay, subset
 
 #: Checkpoint steps of the Hopper-v5 behaviour run in ``/work/shared/behavior`` (see its README).
 HOPPER_MEDIUM_STEPS = 125_000
@@ -30,7 +31,7 @@ def hopper_recipe(
 ) -> dict[str, str]:
     """
     Build the Hopper-v5 datasets of the benchmarks from the SAC checkpoints ``hopper-v5-<steps>.zip`` of a
-    behaviour run (:func:`sb3_dasp.datasets.build.train_behavior`).
+    behaviour run (:func:`sb3_dasp.datasets.behavior.train_behavior`).
 
     Levels, as ``<namespace>/hopper/<level>-v0``, each of ``size`` transitions unless said otherwise:
 

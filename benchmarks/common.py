@@ -1,0 +1,151 @@
+"""What the benchmark scripts share: configuration names, finished grid cells, report helpers, the machine line.
+
+A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is
+``sacn``, ``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>`` and ``-res``
+in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished cell of a grid is a folder
+``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp.presets import PRESET_NAMES, preset
+
+#: The algorithm of each configuration's first word.
+ALGORITHMS: dict[str, type[OfflineSAC]] = {"sacn": SACN, "edac": EDAC, "rorl": RORL, "dasp": DASP}
+#: A configuration name of an SB3 algorithm (see the module docstring).
+CONFIG_PATTERN = re.compile(
+    r"(?P<algo>sacn|edac|rorl|dasp)(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
+)
+
+#: Name of the file that marks a finished cell.
+RESULT_FILE = "result.json"
+
+
+def preset_name(dataset_id: str, oos: bool = False) -> str:
+    """
+    The preset of a dataset: ``<env>-<level>`` from an id ``<namespace>/<env>/<level>-v<k>``, the environment's
+    medium preset for levels without one, and the ``-oos`` preset with ``oos``.
+
+    :param dataset_id: Minari dataset id.
+    :param oos: The perturbed-benchmark preset.
+    :return: A name of :data:`sb3_dasp.presets.PRESET_NAMES`.
+    """
+    parts = dataset_id.split("/")
+    if len(parts) < 2:
+        raise ValueError(f"Dataset id {dataset_id!r} names no environment: use <namespace>/<env>/<level>-v<k>")
+    env, level = parts[-2], re.sub(r"-v\d+$", "", parts[-1])
+    name = f"{env}-medium-oos" if oos else f"{env}-{level}"
+    if name not in PRESET_NAMES and not oos:
+        name = f"{env}-medium"
+    if name not in PRESET_NAMES:
+        raise ValueError(f"No preset for dataset {dataset_id!r} (environment {env!r}): known {PRESET_NAMES}")
+    return name
+
+
+def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], dict[str, Any]] | None:
+    """
+    The algorithm and constructor arguments of a configuration on a dataset, or None for the ``td3bc`` anchor.
+
+    :param config: Configuration name (see the module docstring).
+    :param dataset_id: Minari dataset id (its environment and level pick the preset).
+    :return: The algorithm class and its arguments.
+    """
+    if config == "td3bc":
+        return None
+    match = CONFIG_PATTERN.fullmatch(config)
+    if match is None:
+        raise ValueError(
+            f"Unknown configuration {config!r}: sacn, edac, rorl[-oos] or dasp[-oos] with optional -a<alpha> "
+            "(dasp), -k<K> (rorl, dasp) and -res (dasp) suffixes, or td3bc"
+        )
+    algo = match["algo"]
+    uses_preset = algo in ("rorl", "dasp")
+    if not uses_preset and (match["oos"] or match["k"]):
+        raise ValueError(f"Configuration {config!r}: -oos and -k<K> need rorl or dasp")
+    if algo != "dasp" and (match["alpha"] or match["res"]):
+        raise ValueError(f"Configuration {config!r}: -a<alpha> and -res need dasp")
+    kwargs: dict[str, Any] = preset(preset_name(dataset_id, bool(match["oos"])), algo) if uses_preset else {}
+    if match["alpha"]:
+        kwargs["dasp_alpha"] = float(match["alpha"])
+    if match["k"]:
+        kwargs["num_samples"] = int(match["k"])
+    if match["res"]:
+        kwargs["policy_kwargs"] = {"dasp_forward_model": "residual"}
+    return ALGORITHMS[algo], kwargs
+
+
+def load_cell_model(folder: Path, config: str) -> OfflineSAC:
+    """
+    The final model of a cell of an SB3 configuration, on the CPU.
+
+    :param folder: The cell's folder.
+    :param config: Its configuration name.
+    :return: The model of ``last_model.zip``.
+    """
+    match = CONFIG_PATTERN.fullmatch(config)
+    if match is None:
+        raise ValueError(f"Configuration {config!r} has no SB3 model")
+    return ALGORITHMS[match["algo"]].load(folder / "last_model.zip", device="cpu")
+
+
+def finished_cells(out: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """
+    The finished cells under a grid's ``--out`` folder, whatever grid wrote them.
+
+    :param out: The grid's ``--out`` folder.
+    :return: ``(cell folder, result)`` of each finished cell, sorted by folder.
+    :raises SystemExit: when there is none.
+    """
+    paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
+    if not paths:
+        raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
+    return [(path.parent, json.loads(path.read_text())) for path in paths]
+
+
+def mean_std(values: Sequence[float], digits: int = 1) -> str:
+    """``mean ± std`` of ``values`` with ``digits`` decimals, or ``-`` when there are none."""
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if values else "-"
+
+
+def refuse_overwrite(*paths: Path, overwrite: bool = False) -> None:
+    """Stop before any work when a report would replace an earlier run's: results files keep what a run printed.
+
+    :param paths: the files the command is about to write
+    :param overwrite: replace them anyway (the command's ``--overwrite``)
+    :raises SystemExit: naming the files that exist, unless ``overwrite``
+    """
+    existing = [str(path) for path in paths if path.exists()]
+    if existing and not overwrite:
+        raise SystemExit(f"Refusing to overwrite {', '.join(existing)}: pass --overwrite, or write elsewhere")
+
+
+def machine_description() -> str:
+    """
+    One line on the machine: CPU, cores, load, Python, torch and whether the CPU has AMX.
+
+    :return: The line.
+    """
+    cpu = platform.processor() or platform.machine()
+    if Path("/proc/cpuinfo").exists():
+        info = Path("/proc/cpuinfo").read_text()
+        names = re.findall(r"model name\s*:\s*(.*)", info)
+        cpu = names[0] if names else cpu
+        cpu += ", AMX" if "amx_bf16" in info else ", no AMX"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return (
+        f"{cpu}, {os.cpu_count()} cores (load {load}), Python {platform.python_version()}, torch {th.__version__}, "
+        f"no GPU used"
+    )

@@ -1,0 +1,303 @@
+"""The grid of a benchmark run: its cells (dataset x configuration x seed), how they run, and their result files.
+
+A cell trains one configuration on one dataset with one seed at the run's gradient budget, evaluating it on the
+dataset's environment every ``eval_freq`` steps (:func:`run_cell`). Its result is written atomically to
+``<out>/cells/<dataset>/<config>/seed<k>/result.json`` when it ends, with the models and ``evaluations.npz``
+beside it; a cell with that file is skipped, so a run resumes where it stopped (:func:`run_grid`). The cells run in
+this process, in spawned worker processes or as tasks of a Ray cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import minari
+import numpy as np
+import torch as th
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from benchmarks.common import RESULT_FILE, config_algorithm
+from sb3_dasp import DASP
+from sb3_dasp.common.atomic import atomic_write
+from sb3_dasp.datasets import resolve_dataset
+from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized
+from sb3_dasp.oos import evaluate_oos
+
+#: Settings that may differ between the invocations of one grid.
+FREE_SETTINGS = ("out_dir", "datasets_path")
+
+#: Columns of an evaluation in ``evaluations.csv`` (and keys of a cell result's ``evaluations``).
+EVAL_KEYS = ("step", "mean_return", "std_return", "normalized_score", "normalized_score_std")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """
+    What every cell of a run shares.
+
+    :param out_dir: Output folder of the run.
+    :param budget: Gradient steps per cell.
+    :param eval_freq: Gradient steps between evaluations (divides ``budget``).
+    :param eval_episodes: Episodes per evaluation.
+    :param n_critics: Critics of every SB3 algorithm (None: the configuration's own, 10 or the preset's).
+    :param pretrain_steps: DASP model pretraining steps (not counted in ``budget``).
+    :param batch_size: Minibatch size of every algorithm.
+    :param precision: ``precision`` of DASP and SAC-N.
+    :param oos: Evaluate the final model on OOS-MuJoCo (three levels, both modes).
+    :param oos_episodes: Episodes per OOS condition.
+    :param oos_start_step: Agent steps before the OOS perturbation (the paper: 500; an episode that ends earlier is
+        never perturbed).
+    :param datasets_path: ``MINARI_DATASETS_PATH`` of the workers.
+    """
+
+    out_dir: str
+    budget: int
+    eval_freq: int
+    eval_episodes: int = 10
+    n_critics: int | None = None
+    pretrain_steps: int = 100_000
+    batch_size: int = 256
+    precision: str = "fp32"
+    oos: bool = False
+    oos_episodes: int = 10
+    oos_start_step: int = 500
+    datasets_path: str = ""
+
+
+def cell_dir(settings: Settings, dataset_id: str, config: str, seed: int) -> Path:
+    """
+    Folder of one cell.
+
+    :param settings: Run settings.
+    :param dataset_id: Minari dataset id.
+    :param config: Configuration name.
+    :param seed: Seed.
+    :return: ``<out>/cells/<dataset id with / as __>/<config>/seed<seed>``.
+    """
+    return Path(settings.out_dir) / "cells" / dataset_id.replace("/", "__") / config / f"seed{seed}"
+
+
+def _eval_env(dataset: minari.MinariDataset, seed: int) -> DummyVecEnv:
+    """The evaluation environment of a cell: the dataset's environment, monitored, seeded with ``seed``."""
+    env = DummyVecEnv([lambda: Monitor(gym.make(dataset.env_spec))])
+    env.seed(seed)
+    return env
+
+
+def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dict[str, Any]:
+    """
+    Train and evaluate one cell (in a worker: one torch thread).
+
+    :param dataset_id: Minari dataset id (stored locally).
+    :param config: Configuration name.
+    :param seed: Seed of training and of the evaluation episodes.
+    :param settings: Run settings.
+    :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``train_seconds``,
+        ``steps_per_second`` and, with ``settings.oos``, the rows of ``evaluate_oos``.
+    """
+    th.set_num_threads(1)
+    if settings.datasets_path:
+        os.environ["MINARI_DATASETS_PATH"] = settings.datasets_path
+    folder = cell_dir(settings, dataset_id, config, seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    dataset = resolve_dataset(dataset_id, download=False)
+    env_id = dataset.env_spec.id
+    evaluations: list[dict[str, float]] = []
+    eval_seed = 10_000 + seed
+    algorithm = config_algorithm(config, dataset_id)
+    kwargs = None if algorithm is None else algorithm[1]
+    start = time.time()
+    if algorithm is None:
+        from benchmarks.anchors import train_td3bc
+
+        eval_env = _eval_env(dataset, eval_seed)
+
+        def on_eval(policy: Any, step: int) -> None:
+            result = evaluate_normalized(policy, eval_env, dataset, settings.eval_episodes)
+            evaluations.append(
+                {
+                    "step": step,
+                    "mean_return": result["mean_return"],
+                    "std_return": result["std_return"],
+                    "normalized_score": result["mean_normalized_score"],
+                    "normalized_score_std": result["std_normalized_score"],
+                }
+            )
+
+        model: Any = train_td3bc(
+            dataset, settings.budget, settings.eval_freq, on_eval, seed, settings.batch_size, folder / "last_model.d3"
+        )
+    else:
+        algo, kwargs = algorithm
+        if settings.n_critics is not None:
+            kwargs["n_critics"] = settings.n_critics
+        if algo is DASP:
+            kwargs["dasp_pretrain_steps"] = settings.pretrain_steps
+        model = algo(
+            "MlpPolicy",
+            dataset=dataset,
+            batch_size=settings.batch_size,
+            precision=settings.precision,
+            download=False,
+            seed=seed,
+            **kwargs,
+        )
+        callback = NormalizedEvalCallback(
+            _eval_env(dataset, eval_seed),
+            dataset=dataset,
+            eval_freq=settings.eval_freq,
+            n_eval_episodes=settings.eval_episodes,
+            log_path=str(folder),
+            best_model_save_path=str(folder),
+            verbose=0,
+        )
+        model.learn(settings.budget, callback=callback)
+        for step, returns, scores in zip(
+            callback.evaluations_timesteps,
+            callback.evaluations_results,
+            callback.evaluations_normalized,
+            strict=True,
+        ):
+            evaluations.append(
+                {
+                    "step": int(step),
+                    "mean_return": float(np.mean(returns)),
+                    "std_return": float(np.std(returns)),
+                    "normalized_score": float(np.mean(scores)),
+                    "normalized_score_std": float(np.std(scores)),
+                }
+            )
+    train_seconds = time.time() - start
+    result: dict[str, Any] = {
+        "dataset": dataset_id,
+        "config": config,
+        "seed": seed,
+        "env_id": env_id,
+        "config_kwargs": kwargs,
+        "settings": asdict(settings),
+        "evaluations": evaluations,
+        "train_seconds": train_seconds,
+        "steps_per_second": settings.budget / train_seconds,
+    }
+    if settings.oos:
+        result["oos"] = evaluate_oos(
+            model,
+            env_id,
+            n_eval_episodes=settings.oos_episodes,
+            dataset=dataset,
+            seed=eval_seed,
+            start_step=settings.oos_start_step,
+        )
+    return result
+
+
+def write_result(settings: Settings, result: dict[str, Any]) -> Path:
+    """
+    Write a cell's result file atomically (temporary file, then rename), marking the cell finished.
+
+    :param settings: Run settings.
+    :param result: The cell's result (``run_cell``).
+    :return: Path of the result file.
+    """
+    path = cell_dir(settings, result["dataset"], result["config"], result["seed"]) / RESULT_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as file:
+        file.write(json.dumps(result, indent=1))
+    return path
+
+
+def _worker_init() -> None:
+    """Give each worker process one torch thread: the workers share the cores."""
+    th.set_num_threads(1)
+
+
+def run_grid(
+    cells: Sequence[tuple[str, str, int]],
+    settings: Settings,
+    workers: int = 1,
+    ray_address: str | None = None,
+) -> list[tuple[str, str, int]]:
+    """
+    Run the cells not finished yet and write each result as it comes.
+
+    :param cells: ``(dataset_id, config, seed)`` of the grid.
+    :param settings: Run settings.
+    :param workers: Number of local processes (1: in this process); ignored with ``ray_address``.
+    :param ray_address: Address of a Ray cluster (``"local"``: start one here), or None.
+    :return: The cells that ran (the others were finished already).
+    """
+    load_results(settings, cells)
+    todo = [cell for cell in cells if not (cell_dir(settings, *cell) / RESULT_FILE).exists()]
+    print(f"{len(cells) - len(todo)} of {len(cells)} cells finished already, {len(todo)} to run", flush=True)
+
+    def done(result: dict[str, Any]) -> None:
+        last = result["evaluations"][-1]["normalized_score"] if result["evaluations"] else float("nan")
+        print(
+            f"done {result['dataset']} {result['config']} seed {result['seed']}: last score {last:.1f}, "
+            f"{result['steps_per_second']:.1f} steps/s -> {write_result(settings, result)}",
+            flush=True,
+        )
+
+    if not todo:
+        return todo
+    if ray_address is not None:
+        import ray
+
+        repo = str(Path(__file__).resolve().parent.parent)
+        env_vars = {"PYTHONPATH": repo, "MINARI_DATASETS_PATH": settings.datasets_path}
+        if ray_address == "local":
+            ray.init(include_dashboard=False, runtime_env={"env_vars": env_vars})
+        else:
+            ray.init(address=ray_address, runtime_env={"env_vars": env_vars})
+        try:
+            remote = ray.remote(num_cpus=1)(run_cell)
+            pending = [remote.remote(*cell, settings) for cell in todo]
+            while pending:
+                finished, pending = ray.wait(pending)
+                done(ray.get(finished[0]))
+        finally:
+            ray.shutdown()
+    elif workers <= 1:
+        for cell in todo:
+            done(run_cell(*cell, settings))
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
+            futures = [pool.submit(run_cell, *cell, settings) for cell in todo]
+            for future in as_completed(futures):
+                done(future.result())
+    return todo
+
+
+def load_results(settings: Settings, cells: Iterable[tuple[str, str, int]]) -> list[dict[str, Any]]:
+    """
+    The results of the finished cells among ``cells``, checked to have been run with ``settings``.
+
+    :param settings: Run settings.
+    :param cells: ``(dataset_id, config, seed)`` of the grid.
+    :return: Their results, in grid order.
+    """
+    paths = [cell_dir(settings, *cell) / RESULT_FILE for cell in cells]
+    results = [json.loads(path.read_text()) for path in paths if path.exists()]
+    expected = {key: value for key, value in asdict(settings).items() if key not in FREE_SETTINGS}
+    # a setting added after a cell ran had its default then
+    defaults = {item.name: item.default for item in fields(Settings)}
+    for result in results:
+        found = {key: result["settings"].get(key, defaults[key]) for key in expected}
+        if found != expected:
+            changed = {key: (found[key], value) for key, value in expected.items() if found[key] != value}
+            raise ValueError(
+                f"Cell {result['dataset']} {result['config']} seed {result['seed']} of {settings.out_dir} was run "
+                f"with other settings (found, now): {changed}; use another --out."
+            )
+    return results

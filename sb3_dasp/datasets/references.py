@@ -1,0 +1,56 @@
+"""The environments datasets are built in: the check of an environment id and D4RL's reference scores.
+
+:data:`D4RL_REF_SCORES` is the package's only copy of D4RL's reference returns: the builders write them into a
+dataset's metadata through :func:`env_reference_scores`, and the evaluation reads them back from there.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+#: D4RL's reference returns (random, expert) per environment name, used when none are given.
+D4RL_REF_SCORES: dict[str, tuple[float, float]] = {
+    "Hopper": (-20.272305, 3234.3),
+    "HalfCheetah": (-280.178953, 12135.0),
+    "Walker2d": (1.629008, 4592.3),
+    "Ant": (-325.6, 3879.7),
+}
+
+
+def check_env_id(env_id: str) -> None:
+    """
+    Raise a clear error if ``env_id`` is not a registered Gymnasium environment.
+
+    :param env_id: Gymnasium environment id.
+    """
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"Unknown environment id {env_id!r}: use a registered Gymnasium id such as 'Hopper-v5' "
+            "(see gymnasium.pprint_registry())."
+        )
+
+
+def env_reference_scores(
+    env_id: str = "Hopper-v5", ref_min_score: float | None = None, ref_max_score: float | None = None
+) -> tuple[float | None, float | None, str]:
+    """
+    Reference returns of an environment id for :func:`minari.get_normalized_score` (for a dataset's metadata).
+
+    :param env_id: Gymnasium environment id.
+    :param ref_min_score: Return of a random policy; give it with ``ref_max_score`` or not at all.
+    :param ref_max_score: Return of an expert policy.
+    :return: ``(ref_min_score, ref_max_score, source)``: the given scores (source ``"given"``), else D4RL's for
+        a known environment name (source ``"D4RL <name>"``), else ``(None, None, "none")``.
+    """
+    if (ref_min_score is None) != (ref_max_score is None):
+        raise ValueError(
+            f"Got ref_min_score={ref_min_score} and ref_max_score={ref_max_score}: give both or neither "
+            "(neither uses D4RL's references for Hopper, HalfCheetah, Walker2d and Ant)."
+        )
+    if ref_min_score is not None and ref_max_score is not None:
+        return float(ref_min_score), float(ref_max_score), "given"
+    # the name without namespace and version: "Hopper" for "Hopper-v5"
+    name = gym.envs.registration.parse_env_id(env_id)[1]
+    if name in D4RL_REF_SCORES:
+        return *D4RL_REF_SCORES[name], f"D4RL {name}"
+    return None, None, "none"

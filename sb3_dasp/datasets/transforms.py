@@ -1,0 +1,279 @@
+"""New datasets from existing data: mixes, subsets and concatenations of datasets, and SB3 replay buffers.
+
+Each result is written aside and published only once complete and verified (:mod:`sb3_dasp.datasets.publish`).
+A dataset made from others takes the first source's environment and reference scores and names its sources in
+its provenance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import minari
+import numpy as np
+from minari import MinariDataset
+from minari.data_collector import EpisodeBuffer
+from minari.dataset.minari_storage import MinariStorage
+from minari.utils import validate_datasets_to_combine
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.save_util import load_from_pkl
+
+from sb3_dasp.datasets.loading import resolve_dataset
+from sb3_dasp.datasets.publish import StagedDataset, check_new_dataset_id, staged_dataset
+from sb3_dasp.datasets.references import check_env_id, env_reference_scores
+from sb3_dasp.datasets.writer import DatasetWriter
+
+
+def take_transitions(dataset: MinariDataset, n_transitions: int, seed: int = 0) -> Iterator[EpisodeBuffer]:
+    """
+    Draw whole episodes of a dataset in a random order until exactly ``n_transitions`` transitions are drawn.
+
+    The last episode drawn is cut to fit, with ``truncation=True`` on its new last step.
+
+    :param dataset: Source dataset.
+    :param n_transitions: Number of transitions, at most ``dataset.total_steps``.
+    :param seed: Seed of the episode order.
+    :return: An iterator over the episodes.
+    """
+    order = np.random.default_rng(seed).permutation(dataset.episode_indices)
+    left = n_transitions
+    for episode in dataset.iterate_episodes(order):
+        n = min(len(episode), left)
+        truncations = np.array(episode.truncations[:n])
+        truncations[-1] |= n < len(episode)
+        yield EpisodeBuffer(
+            observations=episode.observations[: n + 1],
+            actions=episode.actions[:n],
+            rewards=episode.rewards[:n],
+            terminations=episode.terminations[:n],
+            truncations=truncations,
+        )
+        left -= n
+        if left == 0:
+            return
+
+
+def _source_writer(
+    sources: Sequence[MinariDataset], stage: StagedDataset, provenance: dict[str, Any], description: str
+) -> DatasetWriter:
+    """A writer of a dataset made from others, with the first one's environment and reference scores."""
+    metadata = sources[0].storage.metadata
+    return DatasetWriter(
+        stage,
+        sources[0].env_spec.id,
+        provenance={**provenance, "sources": [source.id for source in sources]},
+        description=description,
+        algorithm_name=provenance["procedure"],
+        ref_min_score=metadata.get("ref_min_score"),
+        ref_max_score=metadata.get("ref_max_score"),
+    )
+
+
+def mix(
+    expert_id: str,
+    random_id: str,
+    dataset_id: str,
+    random_ratio: float = 0.7,
+    size: int = 1_000_000,
+    seed: int = 0,
+    force: bool = False,
+) -> MinariDataset:
+    """
+    Mix two datasets (the paper's expert and random mixes) with an exact proportion of transitions.
+
+    ``round(random_ratio * size)`` transitions are drawn from the random dataset and the rest from the expert
+    dataset (see :func:`take_transitions`); the random episodes come first. The reference scores are the expert
+    dataset's.
+
+    :param expert_id: Id of the expert dataset.
+    :param random_id: Id of the random dataset.
+    :param dataset_id: Id of the new dataset.
+    :param random_ratio: Proportion of transitions from the random dataset, in [0, 1].
+    :param size: Number of transitions.
+    :param seed: Seed of the episode draws.
+    :param force: Replace an existing dataset with the same id.
+    :return: The new dataset.
+    """
+    if not 0.0 <= random_ratio <= 1.0:
+        raise ValueError(
+            f"random_ratio={random_ratio} is outside [0, 1]: give the proportion of transitions drawn from the "
+            "random dataset, e.g. --random-ratio 0.7."
+        )
+    check_new_dataset_id(dataset_id, force, [expert_id, random_id])
+    expert, random = resolve_dataset(expert_id, download=False), resolve_dataset(random_id, download=False)
+    n_random = round(random_ratio * size)
+    for source, n in ((random, n_random), (expert, size - n_random)):
+        if n > source.total_steps:
+            raise ValueError(
+                f"A mix of {size} transitions with random_ratio={random_ratio} needs {n} transitions of "
+                f"{source.id}, which has {source.total_steps}: lower --size or collect a larger dataset."
+            )
+    if expert.observation_space != random.observation_space or expert.action_space != random.action_space:
+        raise ValueError(f"{expert_id} and {random_id} have different spaces: mix datasets of the same environment.")
+    with staged_dataset(dataset_id, force, [expert_id, random_id]) as stage:
+        writer = _source_writer(
+            [expert, random],
+            stage,
+            {"procedure": "mix", "random_ratio": random_ratio, "size": size, "n_random": n_random, "seed": seed},
+            f"{size} transitions: {n_random} from {random_id} (ratio {random_ratio}) and {size - n_random} from "
+            f"{expert_id}, whole episodes drawn with seed {seed}.",
+        )
+        for episode in take_transitions(random, n_random, seed):
+            writer.add(episode)
+        for episode in take_transitions(expert, size - n_random, seed):
+            writer.add(episode)
+        return writer.close(expected_steps=size)
+
+
+def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, force: bool = False) -> MinariDataset:
+    """
+    Write a random subset of a dataset's episodes with exactly ``size`` transitions (see :func:`take_transitions`).
+
+    :param source_id: Id of the source dataset.
+    :param dataset_id: Id of the new dataset.
+    :param size: Number of transitions, at most the source's.
+    :param seed: Seed of the episode draws.
+    :param force: Replace an existing dataset with the same id.
+    :return: The new dataset.
+    """
+    check_new_dataset_id(dataset_id, force, [source_id])
+    source = resolve_dataset(source_id, download=False)
+    if not 0 < size <= source.total_steps:
+        raise ValueError(
+            f"size={size} must be positive and at most the {source.total_steps} transitions of {source_id}: "
+            "lower --size or collect a larger dataset."
+        )
+    with staged_dataset(dataset_id, force, [source_id]) as stage:
+        writer = _source_writer(
+            [source],
+            stage,
+            {"procedure": "subset", "size": size, "seed": seed},
+            f"{size} transitions of {source_id}, whole episodes drawn with seed {seed}.",
+        )
+        for episode in take_transitions(source, size, seed):
+            writer.add(episode)
+        return writer.close(expected_steps=size)
+
+
+def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> MinariDataset:
+    """
+    Concatenate datasets of one environment (e.g. medium-expert = medium + expert) with :func:`minari.combine_datasets`.
+
+    The reference scores are the first source's.
+
+    :param source_ids: Ids of the datasets, in order.
+    :param dataset_id: Id of the new dataset.
+    :param force: Replace an existing dataset with the same id.
+    :return: The new dataset.
+    """
+    check_new_dataset_id(dataset_id, force, source_ids)
+    sources = [resolve_dataset(source_id, download=False) for source_id in source_ids]
+    env_spec = validate_datasets_to_combine(sources)  # what minari.combine_datasets checks
+    metadata = sources[0].storage.metadata
+    with staged_dataset(dataset_id, force, source_ids) as stage:
+        # minari.combine_datasets, written in the staging folder instead of at the id's place
+        storage = MinariStorage.new(
+            stage.data_path,
+            observation_space=sources[0].observation_space,
+            action_space=sources[0].action_space,
+            env_spec=env_spec,
+            data_format=sources[0].storage.FORMAT,
+        )
+        storage.update_metadata(
+            {
+                "dataset_id": dataset_id,
+                "combined_datasets": list(source_ids),
+                "minari_version": minari.__version__,
+                "ref_min_score": metadata.get("ref_min_score"),
+                "ref_max_score": metadata.get("ref_max_score"),
+                "description": f"Concatenation of {', '.join(source_ids)}.",
+                "provenance": {"procedure": "combine", "sources": list(source_ids)},
+            }
+        )
+        for source in sources:
+            storage.update_from_storage(source.storage)
+        return stage.publish(expected_steps=sum(source.storage.total_steps for source in sources))
+
+
+def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
+    """
+    Split the transitions of an SB3 replay buffer (one environment, not memory-optimised) into episodes.
+
+    The transitions are taken in insertion order (``pos`` first once the buffer is full); an episode still running
+    at the end is yielded with ``truncation=True`` on its last step.
+
+    :param buffer: The replay buffer, e.g. from ``load_from_pkl(<prefix>-<steps>-replay_buffer.pkl)``.
+    :return: An iterator over the episodes.
+    """
+    if buffer.n_envs != 1 or buffer.optimize_memory_usage:
+        raise ValueError("Only a replay buffer of one environment without optimize_memory_usage can be split.")
+    order = np.arange(buffer.size())
+    if buffer.full:
+        order = (order + buffer.pos) % buffer.buffer_size
+    dones = buffer.dones[order, 0].astype(bool)
+    timeouts = buffer.timeouts[order, 0].astype(bool)
+    ends = np.flatnonzero(dones)
+    starts = np.concatenate([[0], ends + 1])
+    stops = np.concatenate([ends + 1, [len(order)]])
+    for start, stop in zip(starts, stops, strict=True):
+        if start == stop:
+            continue
+        steps = order[start:stop]
+        truncations = timeouts[start:stop].copy()
+        truncations[-1] |= not dones[stop - 1]
+        yield EpisodeBuffer(
+            observations=np.concatenate([buffer.observations[steps, 0], buffer.next_observations[steps[-1:], 0]]),
+            actions=buffer.actions[steps, 0],
+            rewards=buffer.rewards[steps, 0].astype(np.float64),
+            terminations=dones[start:stop] & ~timeouts[start:stop],
+            truncations=truncations,
+        )
+
+
+def replay(
+    buffer_path: str | Path,
+    dataset_id: str,
+    env_id: str = "Hopper-v5",
+    ref_min_score: float | None = None,
+    ref_max_score: float | None = None,
+    force: bool = False,
+) -> MinariDataset:
+    """
+    Write the transitions of an SB3 replay buffer as a Minari dataset (D4RL's medium-replay).
+
+    :param buffer_path: Path of a replay buffer saved by ``save_replay_buffer``
+        (:func:`sb3_dasp.datasets.behavior.train_behavior` with ``save_replay_buffer=True`` writes
+        ``<prefix>-<steps>-replay_buffer.pkl`` at each checkpoint).
+    :param dataset_id: Id of the new dataset.
+    :param env_id: Gymnasium environment id the buffer was filled in.
+    :param ref_min_score: Reference return of a random policy (default: D4RL's for a known environment).
+    :param ref_max_score: Reference return of an expert policy (default: D4RL's for a known environment).
+    :param force: Replace an existing dataset with the same id.
+    :return: The new dataset.
+    """
+    check_env_id(env_id)
+    check_new_dataset_id(dataset_id, force)
+    ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
+    buffer = load_from_pkl(buffer_path)
+    env = gym.make(env_id)
+    if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
+        raise ValueError(
+            f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in (--env)."
+        )
+    with staged_dataset(dataset_id, force) as stage:
+        writer = DatasetWriter(
+            stage,
+            env_id,
+            provenance={"procedure": "replay", "replay_buffer": str(buffer_path), "ref_scores": ref_source},
+            description=f"All {buffer.size()} transitions of the SB3 replay buffer {Path(buffer_path).name} "
+            f"({env_id}).",
+            algorithm_name="SB3 SAC",
+            ref_min_score=ref_min,
+            ref_max_score=ref_max,
+        )
+        for episode in replay_buffer_episodes(buffer):
+            writer.add(episode)
+        return writer.close(expected_steps=buffer.size())
