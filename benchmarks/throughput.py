@@ -541,56 +541,73 @@ def print_row(row: dict[str, Any], label: str) -> None:
         print(" " * 18 + f"check_finite(): {row['check_finite_us']:.1f} us per call")
 
 
-def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
-    """Build every row, time it, count its FLOPs, measure the peaks, print the table and append it to ``--out``.
+def build_benches(args: argparse.Namespace, root: str) -> list[Any]:
+    """SB3's reference row, then one row per configuration, precision and K, on one Hopper-sized dataset written
+    into ``root`` (as ``MINARI_DATASETS_PATH`` while it is written).
 
-    :param argv: the arguments (None: ``sys.argv``)
-    :return: the JSON lines written: the header, then one per row
+    :param args: the parsed arguments
+    :param root: a temporary folder that outlives the rows
+    :return: the rows, SB3's first
     """
-    args = parse_args(argv)
-    th.set_num_threads(args.threads)
     ks: list[int | None] = list(args.num_samples or [None])
-    peak_k = max(args.num_samples or [preset(PRESET, "rorl")["num_samples"]])
     saved_path = os.environ.get("MINARI_DATASETS_PATH")
-    with tempfile.TemporaryDirectory() as root:
-        os.environ["MINARI_DATASETS_PATH"] = root
-        try:
-            dataset = hopper_sized_dataset(args.dataset_size)
-            benches = [build_sb3(gym.make("Hopper-v5"), dataset, args)]
-            for config in args.configs:
-                for precision in args.precisions:
-                    for k in ks if config in PERTURBED_CONFIGS else [None]:
-                        benches.append(build(config, precision, k, dataset, args))
-        finally:
-            if saved_path is None:
-                os.environ.pop("MINARI_DATASETS_PATH", None)
-            else:
-                os.environ["MINARI_DATASETS_PATH"] = saved_path
+    os.environ["MINARI_DATASETS_PATH"] = root
+    try:
+        dataset = hopper_sized_dataset(args.dataset_size)
+        benches = [build_sb3(gym.make("Hopper-v5"), dataset, args)]
+        for config in args.configs:
+            for precision in args.precisions:
+                for k in ks if config in PERTURBED_CONFIGS else [None]:
+                    benches.append(build(config, precision, k, dataset, args))
+    finally:
+        if saved_path is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved_path
+    return benches
 
-        peak_rows = peak_k * args.batch_size
-        peaks = measure_peaks(args, peak_rows)
+
+def measure(benches: list[Any], args: argparse.Namespace, peak_rows: int) -> dict[str, float]:
+    """Count every variant's FLOPs, time the rounds, and measure the matmul peaks before and after them.
+
+    :param benches: the rows
+    :param args: the parsed arguments
+    :param peak_rows: rows of the peak's batched matmul
+    :return: the peak GFLOP/s per precision
+    """
+    peaks = measure_peaks(args, peak_rows)
+    for bench in benches:
+        for variant in bench.variants():
+            with variant:
+                bench.train(args.warmup)
+                bench.flops.append(count_flops(lambda b=bench: b.train(1)))
+            bench.ms.append([])
+    for _ in range(args.repeats):
         for bench in benches:
-            for variant in bench.variants():
+            for i, variant in enumerate(bench.variants()):
                 with variant:
-                    bench.train(args.warmup)
-                    bench.flops.append(count_flops(lambda b=bench: b.train(1)))
-                bench.ms.append([])
-        for _ in range(args.repeats):
-            for bench in benches:
-                for i, variant in enumerate(bench.variants()):
-                    with variant:
-                        bench.ms[i].append(time_steps(bench.train, args.steps))
-        # the better of the peaks before and after the rounds: a busy moment only lowers one of them
-        after = measure_peaks(args, peak_rows)
-        peaks = {p: max(gflops, after[p]) for p, gflops in peaks.items()}
-        for bench in benches:
-            if args.profile:
-                bench.extra["profile_ms_per_step"] = profile_steps(bench.train, args.profile)
-            if args.nonfinite_check and bench.model is not None:
-                us = time_check_finite(bench.model)
-                if us is not None:
-                    bench.extra["check_finite_us"] = round(us, 1)
+                    bench.ms[i].append(time_steps(bench.train, args.steps))
+    # the better of the peaks before and after the rounds: a busy moment only lowers one of them
+    after = measure_peaks(args, peak_rows)
+    for bench in benches:
+        if args.profile:
+            bench.extra["profile_ms_per_step"] = profile_steps(bench.train, args.profile)
+        if args.nonfinite_check and bench.model is not None:
+            us = time_check_finite(bench.model)
+            if us is not None:
+                bench.extra["check_finite_us"] = round(us, 1)
+    return {p: max(gflops, after[p]) for p, gflops in peaks.items()}
 
+
+def report(benches: list[Any], args: argparse.Namespace, peaks: dict[str, float], peak_rows: int) -> list[dict]:
+    """Print the header, the table and the goal lines.
+
+    :param benches: the measured rows, SB3's first
+    :param args: the parsed arguments
+    :param peaks: the peak GFLOP/s per precision
+    :param peak_rows: rows of the peak's batched matmul
+    :return: the JSON lines: the header, then one per row
+    """
     width = max(args.net_arch)
     header = {
         "command": command_line(args),
@@ -610,10 +627,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         f"{'config':>16} {'prec':>5} {'steps/s':>8} {'x SB3':>6} {'(pair)':>6} {'ms/step':>8} {'GFLOP':>9}"
         f" {'GFLOP/s':>8} {'% peak':>7}"
     )
-    base = benches[0]
-    lines = [header]
+    lines: list[dict] = [header]
     for bench in benches:
-        row = row_of(bench, base, peaks)
+        row = row_of(bench, benches[0], peaks)
         print_row(row, bench.label)
         lines.append(row)
     goals = [row for row in lines[1:] if "goal_met" in row]
@@ -625,6 +641,22 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         )
     if not goals:
         print(f"goal: no row of {', '.join(GOAL_CONFIGS)} at K={GOAL_K} in this run")
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Build every row, time it, count its FLOPs, measure the peaks, print the table and append it to ``--out``.
+
+    :param argv: the arguments (None: ``sys.argv``)
+    :return: the JSON lines written: the header, then one per row
+    """
+    args = parse_args(argv)
+    th.set_num_threads(args.threads)
+    peak_rows = max(args.num_samples or [preset(PRESET, "rorl")["num_samples"]]) * args.batch_size
+    with tempfile.TemporaryDirectory() as root:
+        benches = build_benches(args, root)
+        peaks = measure(benches, args, peak_rows)
+    lines = report(benches, args, peaks, peak_rows)
     atomic_append(args.out, "".join(json.dumps(line) + "\n" for line in lines))
     return lines
 
