@@ -21,12 +21,20 @@ import shlex
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import minari
 import numpy as np
 import torch as th
 
-from benchmarks.common import finished_cells, load_cell_model, machine_description, mean_std, refuse_overwrite
+from benchmarks.common import (
+    RESULT_FILE,
+    finished_cells,
+    load_cell_model,
+    machine_description,
+    mean_std,
+    refuse_overwrite,
+)
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.datasets import resolve_dataset
@@ -53,6 +61,32 @@ def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarr
         actions.append(episode.actions[:keep])
         returns.append(discounted[:keep])
     return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
+
+
+def grid_cells(grid: Path, unfinished: bool) -> list[tuple[Path, dict[str, Any]]]:
+    """The cells of a grid: the finished ones, and with ``unfinished`` also those that saved a model but no result
+    (their result holds the dataset, the configuration and the evaluations of ``evaluations.npz``).
+
+    :param grid: the grid's ``--out`` folder
+    :param unfinished: include unfinished cells
+    :return: ``(cell folder, result)`` pairs
+    """
+    any_finished = bool(list(grid.glob(f"cells/*/*/seed*/{RESULT_FILE}")))
+    cells = finished_cells(grid) if any_finished or not unfinished else []  # finished_cells refuses an empty grid
+    if unfinished:
+        done = {folder for folder, _ in cells}
+        for npz in sorted(grid.glob("cells/*/*/seed*/evaluations.npz")):
+            folder = npz.parent
+            if folder in done:
+                continue
+            scores = np.load(npz)["normalized_results"].mean(axis=1)
+            result = {
+                "dataset": folder.parent.parent.name.replace("__", "/"),
+                "config": folder.parent.name,
+                "evaluations": [{"normalized_score": float(scores[-1])}],
+            }
+            cells.append((folder, result))
+    return cells
 
 
 def critic_fit(
@@ -83,6 +117,11 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--seed", type=int, default=0, help="seed of the transitions' draw")
     parser.add_argument("--out", default=None, help="markdown output (default: <first grid>/q_quality.md)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument(
+        "--unfinished",
+        action="store_true",
+        help="also cells still running or stopped: their last evaluation's model (last_model.zip) and score",
+    )
     args = parser.parse_args(argv)
     if args.states < 2:
         parser.error(f"--states {args.states}: need at least 2 transitions for a correlation")
@@ -91,7 +130,7 @@ def main(argv: list[str] | None = None) -> str:
     th.set_num_threads(1)
     cells = []
     for grid in map(Path, args.grids):
-        for folder, result in finished_cells(grid):
+        for folder, result in grid_cells(grid, args.unfinished):
             if (folder / "last_model.zip").exists() and (args.configs is None or result["config"] in args.configs):
                 cells.append((grid, folder, result))
     if not cells:
@@ -110,7 +149,8 @@ def main(argv: list[str] | None = None) -> str:
             data[key] = observations[pick], actions[pick], returns[pick]
         fit = critic_fit(model, *data[key])
         fit["score"] = result["evaluations"][-1]["normalized_score"]
-        rows[str(grid), result["settings"]["precision"], result["config"]].append(fit)
+        fit["steps"] = model.num_timesteps
+        rows[str(grid), model.precision, result["config"]].append(fit)
         print(f"{folder}: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.items()), flush=True)
 
     lines = [
@@ -118,14 +158,15 @@ def main(argv: list[str] | None = None) -> str:
         "",
         f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
         "",
-        "| Grid | Precision | Config | Seeds | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
+        "| Grid | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
         "| Corr(Q, G) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (grid, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
         lines.append(
-            f"| {grid} | {precision} | {config} | {len(fits)} | {mean_std(column['score'])} | "
+            f"| {grid} | {precision} | {config} | {len(fits)} | {'/'.join(str(int(n)) for n in column['steps'])} | "
+            f"{mean_std(column['score'])} | "
             f"{mean_std(column['q'])} | {mean_std(column['return'])} | {mean_std(column['bias'])} | "
             f"{mean_std(column['corr'], digits=2)} |"
         )

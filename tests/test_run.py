@@ -97,6 +97,9 @@ def test_workers_and_oos(hopper_ids, tmp_path):
         q_quality.main([str(out), "--states", "50"])
     rerun = q_quality.main([str(out), "--states", "50", "--overwrite"])
     assert rerun.endswith(text.split("\n", 1)[1]) and (out / "q_quality.md").read_text() == rerun
+    (next((out / "cells").rglob(common.RESULT_FILE))).unlink()  # a cell stopped after its last evaluation
+    text = q_quality.main([str(out), "--states", "50", "--unfinished", "--out", str(tmp_path / "unfinished.md")])
+    assert "| fp32 | sacn | 2 | 40/40 |" in text
     with pytest.raises(SystemExit, match="No SB3 cells"):
         q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
 
