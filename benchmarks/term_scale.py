@@ -6,7 +6,7 @@ policy action a = pi(s), prints the mean L2 norm over the batch of d min_i Q_i(s
 takes the DASP term at noisy states s_hat; at sigma of 0.001-0.07 that changes these figures little.) Results
 are printed and appended to ``--out`` (JSON lines).
 
-    MINARI_DATASETS_PATH=/work/data/minari python benchmarks/term_scale.py --dataset bench100k/hopper/medium-v0 \
+    MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.term_scale --dataset bench100k/hopper/medium-v0 \
         --models benchmarks/results/hopper100k-10k/cells/bench100k__hopper__medium-v0/dasp*/seed0/last_model.zip
 """
 
@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shlex
 import sys
 from pathlib import Path
 
 import torch as th
 
+from benchmarks.common import machine_description
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.datasets import resolve_dataset
@@ -68,7 +68,7 @@ def main() -> None:
         rows.append(row)
     header = {
         "command": shlex.join(["python", *sys.argv]),
-        "machine": platform.machine(),
+        "machine": machine_description(),
         "torch": th.__version__,
     }
     atomic_append(args.out, "".join(json.dumps(line) + "\n" for line in [header, *rows]))
