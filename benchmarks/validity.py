@@ -145,7 +145,7 @@ def main() -> None:
         + " ".join(
             f"--{k.replace('_', '-')}" + ("" if isinstance(v, bool) else f" {v}")
             for k, v in vars(args).items()
-            if k != "overwrite" and v is not False
+            if k != "overwrite" and v is not False and v is not None
         ),
         "dataset": f"{args.dataset} ({dataset.total_steps} transitions: {args.medium} and {args.expert})",
         "tau": dasp_model.tau.item() if args.dasp_model == "paper" else None,  # the authors' model has no clip
