@@ -209,7 +209,7 @@ def expected_critic_terms(model, batch, detach_reference=False):
         q_ood = all_q(model.critic, s_hat, a_ood)
         std = (((q_ood - q_ood.mean(0)) ** 2).sum(0) / (n - 1)).sqrt()
         target_ood = (q_ood - beta * std).detach()
-        terms["ood"] = model.q_ood_reg * sum(((q_ood[i] - target_ood[i]) ** 2).mean() for i in range(n))
+        terms["ood"] = model.q_ood_reg * sum(((q_ood[i] - target_ood[i]) ** 2).mean() for i in range(n)) / n
     return terms
 
 
@@ -432,7 +432,8 @@ def test_rorl_q_smooth_expectile_weights(hopper):
 
 def test_rorl_ood_term(hopper):
     """ood: a_ood ~ pi(.|s_hat) without gradient to the actor; every member regressed toward the detached
-    Q_i - beta std_j Q_j (unbiased std over members): the loss is reg * sum_i mean((beta std)^2), beta scheduled."""
+    Q_i - beta std_j Q_j (unbiased std over members): the loss is reg * mean_i mean((beta std)^2) (RORL's code
+    averages over members), beta scheduled."""
     model = make(RORL, hopper, **{**RORL_TERMS, "q_smooth_reg": 0.0})
     model._n_updates = 7
     beta = 2.0 - 0.01 * 7
@@ -443,7 +444,7 @@ def test_rorl_ood_term(hopper):
     th.testing.assert_close(terms["ood"], expected["ood"], **TOL)
     assert model._train_stats["ood_beta"].item() == pytest.approx(beta)
 
-    # the value from its closed form: reg * N * mean over samples of (beta * std)^2
+    # the value from its closed form: reg * mean over samples of (beta * std)^2
     th.manual_seed(6)
     obs = batch.data.observations
     s_hat = perturbed_states(obs, offsets(obs.shape[1], model.q_ood_eps))
@@ -451,7 +452,7 @@ def test_rorl_ood_term(hopper):
         a_ood, _ = squashed_sample(*gaussian(model.actor, s_hat))
         q = all_q(model.critic, s_hat, a_ood)
     std = th.tensor([np.std(q[:, j].numpy().astype(np.float64), ddof=1) for j in range(q.shape[1])], dtype=th.float32)
-    value = model.q_ood_reg * sum(((beta * std) ** 2).mean() for _ in range(model.n_critics))
+    value = model.q_ood_reg * ((beta * std) ** 2).mean()
     th.testing.assert_close(terms["ood"].detach(), value, **TOL)
 
     assert_same_grads(terms["ood"], expected["ood"], params(model.critic))

@@ -195,7 +195,8 @@ class RORL(SACN):
 
     def _ood_loss(self, batch: TrainBatch, beta: float) -> th.Tensor:
         """Each member's Q at perturbed states and the actor's actions there, regressed toward itself minus beta
-        times the ensemble's standard deviation (detached); mean over samples, sum over members.
+        times the ensemble's standard deviation (detached); mean over samples and members, as RORL's code reduces
+        it (the ``td`` term sums over members, so this term weighs 1 / n_critics of what a sum would).
 
         :param batch: the step's batch
         :param beta: the uncertainty weight of this step
@@ -206,4 +207,4 @@ class RORL(SACN):
             ood_actions = self.actor.sample(perturbed).actions
         q_ood = self.critic(perturbed, ood_actions)
         target = (q_ood - beta * q_ood.std(dim=0, keepdim=True)).detach()
-        return ((q_ood - target) ** 2).mean(dim=1).sum()
+        return ((q_ood - target) ** 2).mean()
