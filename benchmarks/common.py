@@ -19,12 +19,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.presets import PRESET_NAMES, preset
 
-#: The algorithm of each configuration's first word.
-ALGORITHMS: dict[str, type[OfflineSAC]] = {"sacn": SACN, "edac": EDAC, "rorl": RORL, "dasp": DASP}
 #: A configuration name of an SB3 algorithm (see the module docstring).
 CONFIG_PATTERN = re.compile(
     r"(?P<algo>sacn|edac|rorl|dasp)(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
@@ -134,7 +132,7 @@ def refuse_overwrite(*paths: Path, overwrite: bool = False) -> None:
 
 def machine_description() -> str:
     """
-    One line on the machine: CPU, cores, load, Python, torch and whether the CPU has AMX.
+    One line on the machine: CPU, cores (and those this process may use), AMX, load, Python and torch.
 
     :return: The line.
     """
@@ -144,8 +142,9 @@ def machine_description() -> str:
         names = re.findall(r"model name\s*:\s*(.*)", info)
         cpu = names[0] if names else cpu
         cpu += ", AMX" if "amx_bf16" in info else ", no AMX"
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
-        f"{cpu}, {os.cpu_count()} cores (load {load}), Python {platform.python_version()}, torch {th.__version__}, "
-        f"no GPU used"
+        f"{cpu}, {os.cpu_count()} cores ({usable} usable, load {load}), Python {platform.python_version()}, "
+        f"torch {th.__version__}, no GPU used"
     )

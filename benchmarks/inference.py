@@ -28,7 +28,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -40,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.common import machine_description
 from sb3_dasp.common.atomic import atomic_append
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,22 +56,6 @@ def rss_mib() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     raise RuntimeError("no VmRSS in /proc/self/status")
-
-
-def machine_description() -> dict[str, Any]:
-    """The CPU model (``/proc/cpuinfo``), its logical cores, the cores this process may use, and the load."""
-    cpu = platform.processor() or platform.machine()
-    if Path("/proc/cpuinfo").exists():
-        names = [line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")]
-        cpu = names[0].split(":", 1)[1].strip() if names else cpu
-    return {
-        "cpu": cpu,
-        "logical_cores": os.cpu_count(),
-        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "load_average": [round(x, 2) for x in os.getloadavg()],
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-    }
 
 
 def observations(batch: int, n: int) -> list[np.ndarray]:
@@ -201,9 +185,9 @@ def train_model(path: Path, algorithm: str, steps: int) -> dict[str, Any]:
     :return: what was trained
     """
     from benchmarks.throughput import hopper_sized_dataset
-    from sb3_dasp.export import ALGORITHMS
+    from sb3_dasp import ALGORITHMS
 
-    cls = {c.__name__: c for c in ALGORITHMS}[algorithm]
+    cls = {c.__name__: c for c in ALGORITHMS.values()}[algorithm]
     extra = {"dasp_pretrain_steps": steps // 2} if algorithm == "DASP" else {}
     with tempfile.TemporaryDirectory() as datasets:
         os.environ["MINARI_DATASETS_PATH"] = datasets

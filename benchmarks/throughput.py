@@ -48,9 +48,9 @@ appended to ``--out`` (JSON lines: a header with the machine and the peaks, then
 Each round times every row once per variant (up to seven for the DASPs, each K and precision its own row): the
 defaults (10 steps, 3 rounds) are sized for the slow K = 20 rows; the fast rows want more steps on their own.
 
-    python benchmarks/throughput.py --steps 10 --repeats 3 --threads 2
-    python benchmarks/throughput.py --configs sacn edac --steps 100 --repeats 3 --threads 2
-    python benchmarks/throughput.py --configs rorl dasp --precisions bf16 --num-samples 2 5 10 20
+    python -m benchmarks.throughput --steps 10 --repeats 3 --threads 2
+    python -m benchmarks.throughput --configs sacn edac --steps 100 --repeats 3 --threads 2
+    python -m benchmarks.throughput --configs rorl dasp --precisions bf16 --num-samples 2 5 10 20
 """
 
 from __future__ import annotations
@@ -60,8 +60,6 @@ import contextlib
 import json
 import math
 import os
-import platform
-import re
 import statistics
 import tempfile
 import time
@@ -78,9 +76,10 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmarks.common import machine_description
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.atomic import atomic_append
-from sb3_dasp.common.precision import cpu_has_amx, resolve_precision
+from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.presets import preset
 
 OBS_DIM, ACT_DIM = 11, 3
@@ -392,23 +391,13 @@ def time_check_finite(model: Any, calls: int = 200) -> float | None:
     return (time.perf_counter() - start) * 1e6 / calls
 
 
-def machine_description() -> str:
-    """One line on the machine: architecture, CPU model, CPUs, AMX, load average."""
-    cpu = platform.processor() or ""
-    with contextlib.suppress(OSError):
-        names = re.findall(r"model name\s*:\s*(.*)", Path("/proc/cpuinfo").read_text())
-        cpu = names[0] if names else cpu
-    load = ",".join(f"{x:.1f}" for x in os.getloadavg())
-    return f"{platform.machine()} {cpu} cpus={os.cpu_count()} amx_bf16={cpu_has_amx()} load={load}".replace("  ", " ")
-
-
 def command_line(args: argparse.Namespace) -> str:
     """The command that reruns this measurement, with every option spelled out.
 
     :param args: the parsed command line
     :return: the command
     """
-    parts = ["python benchmarks/throughput.py"]
+    parts = ["python -m benchmarks.throughput"]
     for key, value in vars(args).items():
         flag = f"--{key.replace('_', '-')}"
         if key == "out" or value is None or value is False:

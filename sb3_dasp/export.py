@@ -33,7 +33,6 @@ import platform
 import secrets
 import sys
 import warnings
-import zipfile
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -45,18 +44,14 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
-from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp import ALGORITHMS
+from sb3_dasp.common.offline_sac import OfflineSAC, read_saved_data
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
-from sb3_dasp.dasp import DASP
-from sb3_dasp.edac import EDAC
-from sb3_dasp.rorl import RORL
-from sb3_dasp.sac_n import SACN
 from sb3_dasp.version import __version__
 
 #: The formats of :func:`export_policy` and the suffix of their files.
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
 #: The algorithms whose models can be exported.
-ALGORITHMS: tuple[type[OfflineSAC], ...] = (SACN, EDAC, RORL, DASP)
 #: Names of the exported graph's input and output.
 INPUT_NAME, OUTPUT_NAME = "obs", "action"
 #: The extra file of a TorchScript export that holds the metadata (``torch.jit.load(..., _extra_files=...)``).
@@ -193,7 +188,7 @@ def check_exportable(model: OfflineSAC) -> None:
     """
     name = type(model).__name__
     if not isinstance(model, OfflineSAC) or not isinstance(model.policy, OfflineSACPolicy):
-        raise ExportError(f"{name} is not a model of sb3_dasp ({', '.join(c.__name__ for c in ALGORITHMS)})")
+        raise ExportError(f"{name} is not a model of sb3_dasp ({', '.join(c.__name__ for c in ALGORITHMS.values())})")
     if isinstance(model.observation_space, spaces.Dict):
         raise ExportError(
             f"The {name} model has a Dict observation space {model.observation_space}: Dict observations are not "
@@ -265,27 +260,24 @@ def algorithm_of_zip(path: str | os.PathLike) -> type[OfflineSAC]:
     of their algorithm (the ``algorithm`` attribute), which picks the class to load the zip with.
 
     :param path: path of the zip
-    :return: the class of :data:`ALGORITHMS` to load it with
+    :return: the class of :data:`sb3_dasp.ALGORITHMS` to load it with
     """
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"No model file {str(path)!r}")
-    if not zipfile.is_zipfile(path):
-        raise ExportError(f"{str(path)!r} is not a zip: expected a model saved by sb3_dasp (model.save)")
-    with zipfile.ZipFile(path) as archive:
-        if "data" not in archive.namelist() or "policy.pth" not in archive.namelist():
-            raise ExportError(f"{str(path)!r} is not a Stable-Baselines3 model zip (no 'data' or 'policy.pth')")
-        try:
-            data = json.loads(archive.read("data"))
-            module = data["policy_class"]["__module__"]
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ExportError(f"{str(path)!r} has no readable policy class in its 'data': {exc!r}") from exc
+    try:
+        data = read_saved_data(path)
+    except ValueError as error:
+        raise ExportError(str(error)) from None
+    policy_class = data.get("policy_class")
+    module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
+    if module is None:
+        raise ExportError(f"{str(path)!r} has no readable policy class in its 'data'")
     if not str(module).startswith("sb3_dasp."):
         raise ExportError(
             f"{str(path)!r} is not a model of sb3_dasp: its policy class comes from {module!r} (sb3_dasp exports "
-            f"{', '.join(c.__name__ for c in ALGORITHMS)}; SB3's documentation shows how to export plain SB3 models)"
+            f"{', '.join(c.__name__ for c in ALGORITHMS.values())}; SB3's documentation shows how to export plain SB3 "
+            "models)"
         )
-    by_name = {cls.__name__: cls for cls in ALGORITHMS}
+    by_name = {cls.__name__: cls for cls in ALGORITHMS.values()}
     if "algorithm" in data:
         if data["algorithm"] not in by_name:
             raise ExportError(f"{str(path)!r} holds a {data['algorithm']!r} model, not one of {', '.join(by_name)}")

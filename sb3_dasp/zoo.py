@@ -32,17 +32,11 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
-from sb3_dasp.common.offline_sac import OfflineSAC
-from sb3_dasp.dasp import DASP
+from sb3_dasp import ALGORITHMS
 from sb3_dasp.datasets import resolve_dataset
-from sb3_dasp.edac import EDAC
 from sb3_dasp.evaluation import NormalizedEvalCallback
 from sb3_dasp.presets import apply_preset
-from sb3_dasp.rorl import RORL
-from sb3_dasp.sac_n import SACN
 
-#: The package's algorithms by their names in rl-zoo3's registries (``--algo sacn``, ...).
-ZOO_ALGOS: dict[str, type[OfflineSAC]] = {"sacn": SACN, "edac": EDAC, "rorl": RORL, "dasp": DASP}
 #: The algorithms whose hyperparameters may name a ``preset`` (:mod:`sb3_dasp.presets`).
 PRESET_ALGOS = ("rorl", "dasp")
 
@@ -189,9 +183,9 @@ class OfflineExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
-        if self.algo not in ZOO_ALGOS:
+        if self.algo not in ALGORITHMS:
             return super()._preprocess_hyperparams(hyperparams)
-        name = ZOO_ALGOS[self.algo].__name__
+        name = ALGORITHMS[self.algo].__name__
         if "preset" in hyperparams:
             if self.algo not in PRESET_ALGOS:
                 raise ValueError(
@@ -227,7 +221,7 @@ class OfflineExperimentManager(ExperimentManager):
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
-        if self.algo not in ZOO_ALGOS:
+        if self.algo not in ALGORITHMS:
             return
         self.callbacks = [
             self._normalized_eval_callback(callback) if type(callback) is EvalCallback else callback
@@ -263,7 +257,7 @@ def register() -> None:
     ``HYPERPARAMS_SAMPLER`` and ``HYPERPARAMS_CONVERTER``, and make the zoo's ``train`` use
     :class:`OfflineExperimentManager`. Idempotent.
     """
-    for name, algo in ZOO_ALGOS.items():
+    for name, algo in ALGORITHMS.items():
         ALGOS[name] = algo
         HYPERPARAMS_SAMPLER[name] = SAMPLERS[name]
         HYPERPARAMS_CONVERTER[name] = convert_params

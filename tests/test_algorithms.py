@@ -253,6 +253,8 @@ def test_other_zips_are_refused(algo, hopper_dataset, tmp_path):
     (tmp_path / "junk.zip").write_text("not a zip")
     with pytest.raises(ValueError, match="junk.zip is not a saved SB3 model"):
         algo.load(tmp_path / "junk.zip")
+    with pytest.raises(FileNotFoundError, match="absent.zip"):
+        algo.load(tmp_path / "absent")
 
 
 def test_interrupted_save_keeps_the_old_zip(hopper_dataset, tmp_path, monkeypatch):

@@ -353,7 +353,7 @@ def test_files_that_are_not_our_models_are_refused(tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match=r"absent\.zip"):
         export_policy(tmp_path / "absent.zip", tmp_path / "actor.pt", format="torchscript")
     assert main([str(junk), "--format", "torchscript", "--out", str(tmp_path / "actor.pt")]) == 1
-    assert "junk.zip' is not a zip" in capsys.readouterr().err
+    assert "junk.zip is not a saved SB3 model" in capsys.readouterr().err
     assert not (tmp_path / "actor.pt").exists()
 
 

@@ -17,9 +17,9 @@ import pytest
 import yaml
 from optuna.trial import TrialState
 
-from sb3_dasp import DASP
+from sb3_dasp import ALGORITHMS, DASP
 from sb3_dasp.presets import apply_preset
-from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, ZOO_ALGOS, OfflineExperimentManager, main
+from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,7 +76,7 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture(scope="module", params=list(ZOO_ALGOS))
+@pytest.fixture(scope="module", params=list(ALGORITHMS))
 def trained(request: pytest.FixtureRequest, workdir: Path) -> tuple[str, Path]:
     """The algorithm and run folder of a zoo training on the dataset with reference scores."""
     algo = request.param
@@ -90,7 +90,7 @@ def trained(request: pytest.FixtureRequest, workdir: Path) -> tuple[str, Path]:
 )
 def test_configs_are_constructor_arguments(algo: str, config: str) -> None:
     hyperparams = yaml.safe_load((ROOT / "hyperparams" / config).read_text())
-    cls = ZOO_ALGOS[algo]
+    cls = ALGORITHMS[algo]
     parameters = constructor_parameters(cls)
     docs = "".join(base.__doc__ or "" for base in cls.__mro__)
     assert set(hyperparams) == {"Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"}
@@ -118,8 +118,8 @@ def test_train(trained: tuple[str, Path]) -> None:
         100 * (evaluations["results"] - REFS["ref_min_score"]) / (REFS["ref_max_score"] - REFS["ref_min_score"])
     )
     np.testing.assert_allclose(evaluations["normalized_results"], normalized)
-    model = ZOO_ALGOS[algo].load(run / "Hopper-v5.zip")
-    assert type(model) is ZOO_ALGOS[algo] and model.num_timesteps == STEPS and model.n_critics == 2
+    model = ALGORITHMS[algo].load(run / "Hopper-v5.zip")
+    assert type(model) is ALGORITHMS[algo] and model.num_timesteps == STEPS and model.n_critics == 2
     if algo in PRESET_ALGOS:  # the preset's values, but where -params overrode them
         assert model.q_ood_uncertainty_reg == 2.0 and model.num_samples == 2
     if algo == "dasp":
@@ -211,6 +211,6 @@ def test_module_entry_point_registers_the_algorithms() -> None:
     command = [sys.executable, "-m", "sb3_dasp.zoo", "train", "--help"]
     result = subprocess.run(command, capture_output=True, text=True, check=True)
     choices = result.stdout.replace("\n", "").replace(" ", "")
-    assert all(f",{algo}" in choices for algo in ZOO_ALGOS) and "--study-name" in result.stdout
+    assert all(f",{algo}" in choices for algo in ALGORITHMS) and "--study-name" in result.stdout
     with pytest.raises(SystemExit, match=r"usage: python -m sb3_dasp.zoo \{train,enjoy\}"):
         main(["plot"])

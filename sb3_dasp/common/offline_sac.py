@@ -30,6 +30,30 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 FINITE_CHECK_INTERVAL = 1000
 
 
+def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
+    """The ``data`` JSON of a model zip that SB3's ``model.save`` wrote, read without loading the model: it names
+    the policy class and, for this package's models, the ``algorithm`` that saved it.
+
+    :param path: the zip (``.zip`` is added to a path without suffix that does not exist)
+    :return: the decoded ``data`` entry
+    :raises FileNotFoundError: when there is no such file
+    :raises ValueError: naming the file, when it is not a zip with a readable ``data`` entry and a ``policy.pth``
+    """
+    file = pathlib.Path(path)
+    file = file if file.suffix or file.exists() else file.with_suffix(".zip")
+    if not file.is_file():
+        raise FileNotFoundError(f"No model file {str(file)!r}")
+    try:
+        with zipfile.ZipFile(file) as archive:
+            data = json.loads(archive.read("data"))
+            archive.getinfo("policy.pth")
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{file} is not a saved SB3 model ({error}): give the zip that model.save() wrote") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{file} is not a saved SB3 model (its 'data' is not a JSON object)")
+    return data
+
+
 class NonFiniteTrainingError(RuntimeError):
     """Training produced a NaN or infinite loss or statistic."""
 
@@ -235,13 +259,7 @@ class OfflineSAC(SAC):
             return
         file = pathlib.Path(path)
         file = file if file.suffix or file.exists() else file.with_suffix(".zip")
-        try:
-            with zipfile.ZipFile(file) as archive:
-                data = json.loads(archive.read("data"))
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-            raise ValueError(
-                f"{file} is not a saved SB3 model ({error}): give the zip that model.save() wrote"
-            ) from None
+        data = read_saved_data(file)
         algorithm = data.get("algorithm")
         if algorithm != cls.__name__:
             found = f"a {algorithm} model" if isinstance(algorithm, str) else "not a model of sb3_dasp (an SB3 zip?)"
