@@ -53,6 +53,26 @@ def make(algo: type[OfflineSAC], dataset: Any, **kwargs: Any) -> OfflineSAC:
 
 
 @algos
+def test_log_std_is_clamped_to_its_bounds_and_they_are_saved(algo, hopper_dataset, tmp_path):
+    """The actor's log std lies in ``log_std_bounds`` ((-5, 2) by default, the RORL code's), and a loaded model
+    keeps the bounds it was trained with."""
+    model = make(algo, hopper_dataset)
+    assert model.policy.actor.log_std_bounds == (-5.0, 2.0)
+    model = make(algo, hopper_dataset, policy_kwargs=dict(net_arch=[32, 32], log_std_bounds=(-1.0, 0.5)))
+    obs = th.as_tensor(hopper_dataset.sample_episodes(1)[0].observations[:8], dtype=th.float32)
+    for bias, expected in ((-30.0, -1.0), (30.0, 0.5)):
+        with th.no_grad():
+            model.policy.actor.log_std.bias.fill_(bias)
+        _, log_std, _ = model.policy.actor.get_action_dist_params(obs)
+        assert th.all(log_std == expected)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model")
+    assert loaded.policy.actor.log_std_bounds == (-1.0, 0.5)
+    _, log_std, _ = loaded.policy.actor.get_action_dist_params(obs)
+    assert th.all(log_std == 0.5)
+
+
+@algos
 def test_learn_is_offline_and_changes_the_policy(algo, hopper_dataset):
     env = StepCounter(gym.make("Hopper-v5"))
     model = algo("MlpPolicy", env, dataset=hopper_dataset, **ALGOS[algo])
@@ -168,6 +188,8 @@ def test_precisions_train(algo, hopper_dataset, precision):
 
 #: Arguments every algorithm refuses at construction, with a part of the message.
 BAD_COMMON = [
+    (dict(policy_kwargs=dict(log_std_bounds=(2.0, -5.0))), "log_std_bounds=(2.0, -5.0"),
+    (dict(policy_kwargs=dict(log_std_bounds=(float("-inf"), 2.0))), "log_std_bounds=(-inf, 2.0"),
     (dict(batch_size=0), "batch_size=0"),
     (dict(gamma=2.0), "gamma=2.0"),
     (dict(gamma=-1.0), "gamma=-1.0"),

@@ -84,9 +84,9 @@ def all_q(critic, obs, actions):
 
 
 def gaussian(actor, obs):
-    """Mean and log std (clamped to SB3's [-20, 2]) of the actor's pre-tanh Gaussian."""
+    """Mean and log std (clamped to the RORL code's [-5, 2]) of the actor's pre-tanh Gaussian."""
     latent = actor.latent_pi(actor.features_extractor(obs))
-    return actor.mu(latent), actor.log_std(latent).clamp(-20, 2)
+    return actor.mu(latent), actor.log_std(latent).clamp(-5, 2)
 
 
 def squashed_sample(mean, log_std):

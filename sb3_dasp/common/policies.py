@@ -3,6 +3,7 @@ critic ensemble, with dataset-statistics observation normalisation."""
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple, cast
 
 import numpy as np
@@ -18,6 +19,8 @@ from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
 
 #: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_NET_ARCH = [256, 256, 256]
+#: The range of the actor's log std: (-5, 2), as in the RORL and DASP code (and CORL's SAC-N and EDAC).
+DEFAULT_LOG_STD_BOUNDS = (-5.0, 2.0)
 
 
 class NormalizedFlattenExtractor(FlattenExtractor):
@@ -57,15 +60,24 @@ class ActorSample(NamedTuple):
 
 
 class OfflineActor(Actor):
-    """SB3's SAC actor whose output heads run in float32 under mixed precision, and whose training-time sampling
-    computes SB3's squashed Gaussian directly."""
+    """SB3's SAC actor whose output heads run in float32 under mixed precision, whose log std is clamped to
+    ``log_std_bounds``, and whose training-time sampling computes SB3's squashed Gaussian directly.
+
+    :param args: SB3's ``Actor`` arguments
+    :param log_std_bounds: the range the log std is clamped to (SB3 clamps to [-20, 2])
+    :param kwargs: SB3's ``Actor`` keyword arguments
+    """
+
+    def __init__(self, *args: Any, log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.log_std_bounds = (float(log_std_bounds[0]), float(log_std_bounds[1]))
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         if self.use_sde:
             return super().get_action_dist_params(obs)
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
         # without gSDE, SB3's log_std is an nn.Linear (it annotates the gSDE parameter)
-        log_std = th.clamp(fp32_output(cast(nn.Module, self.log_std), latent_pi), -20, 2)  # SB3's LOG_STD_MIN/MAX
+        log_std = th.clamp(fp32_output(cast(nn.Module, self.log_std), latent_pi), *self.log_std_bounds)
         return fp32_output(self.mu, latent_pi), log_std, {}
 
     def squash(self, mean: th.Tensor, log_std: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -125,6 +137,9 @@ class OfflineSACPolicy(SACPolicy):
     :param optimizer_kwargs: its keyword arguments besides the learning rate (default: fused Adam)
     :param n_critics: number of critics in the ensemble
     :param share_features_extractor: whether actor and critics share the features extractor
+    :param log_std_bounds: ``(min, max)`` the actor's log std is clamped to: (-5, 2) as in the actors of the RORL and
+        DASP code (and CORL's SAC-N and EDAC), where SB3 uses (-20, 2). The floor bounds the policy-smoothing KL,
+        whose mean term grows as 1 / std^2.
     """
 
     # the ensemble takes the place of SB3's ContinuousCritic: called alike, it returns one stacked tensor, not a tuple
@@ -150,7 +165,12 @@ class OfflineSACPolicy(SACPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 10,
         share_features_extractor: bool = False,
+        log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
     ):
+        low, high = (float(bound) for bound in log_std_bounds)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"log_std_bounds={log_std_bounds!r} must be two finite numbers (min, max) with min < max")
+        self.log_std_bounds = (low, high)
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             optimizer_kwargs = {"fused": True}
         super().__init__(
@@ -172,9 +192,14 @@ class OfflineSACPolicy(SACPolicy):
             share_features_extractor=share_features_extractor,
         )
 
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(log_std_bounds=self.log_std_bounds)
+        return data
+
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> OfflineActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return OfflineActor(**actor_kwargs).to(self.device)
+        return OfflineActor(**actor_kwargs, log_std_bounds=self.log_std_bounds).to(self.device)
 
     # returns the ensemble, where SB3 annotates a ContinuousCritic (see the critic annotations above)
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> VectorizedCritic:  # type: ignore[override]

@@ -12,7 +12,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
+from sb3_dasp.common.policies import DEFAULT_LOG_STD_BOUNDS, NormalizedFlattenExtractor, OfflineSACPolicy
 from sb3_dasp.dasp.density import AUTHORS_BETA, DASP_MODELS, AuthorsDASPModel, BaseDASPModel, DASPModel
 
 #: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
@@ -44,6 +44,8 @@ class DASPPolicy(OfflineSACPolicy):
     :param optimizer_kwargs: its keyword arguments besides the learning rate (default: fused Adam)
     :param n_critics: number of critics in the ensemble
     :param share_features_extractor: whether actor and critics share the features extractor
+    :param log_std_bounds: ``(min, max)`` the actor's log std is clamped to (see
+        :class:`~sb3_dasp.common.policies.OfflineSACPolicy`)
     :param dasp_model: which DASP model, ``"paper"`` or ``"authors"`` (see the module's two model classes)
     :param dasp_hidden_dim: width of the DASP model's hidden layers (None: 256 for the paper's model, 750 for the
         authors')
@@ -76,6 +78,7 @@ class DASPPolicy(OfflineSACPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 10,
         share_features_extractor: bool = False,
+        log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
         dasp_model: str = "paper",
         dasp_hidden_dim: int | None = None,
         dasp_z_dim: int | None = None,
@@ -122,6 +125,7 @@ class DASPPolicy(OfflineSACPolicy):
             optimizer_kwargs=optimizer_kwargs,
             n_critics=n_critics,
             share_features_extractor=share_features_extractor,
+            log_std_bounds=log_std_bounds,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
