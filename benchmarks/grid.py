@@ -58,6 +58,7 @@ class Settings:
     :param oos_start_step: Agent steps before the OOS perturbation (the paper: 500; an episode that ends earlier is
         never perturbed).
     :param datasets_path: ``MINARI_DATASETS_PATH`` of the workers.
+    :param threads: PyTorch threads of each cell (1: the cheapest per step when cells fill the cores).
     """
 
     out_dir: str
@@ -72,6 +73,7 @@ class Settings:
     oos_episodes: int = 10
     oos_start_step: int = 500
     datasets_path: str = ""
+    threads: int = 1
 
 
 def cell_dir(settings: Settings, dataset_id: str, config: str, seed: int) -> Path:
@@ -105,7 +107,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``train_seconds``,
         ``steps_per_second`` and, with ``settings.oos``, the rows of ``evaluate_oos``.
     """
-    th.set_num_threads(1)
+    th.set_num_threads(settings.threads)
     if settings.datasets_path:
         os.environ["MINARI_DATASETS_PATH"] = settings.datasets_path
     folder = cell_dir(settings, dataset_id, config, seed)

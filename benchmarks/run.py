@@ -16,10 +16,11 @@ method may not do) only in its own column. ``--oos`` also evaluates the final mo
 
 A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` atomically when
 it ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
-it stopped. Cells run in ``--workers`` spawned processes (one torch thread each), or as tasks of a Ray cluster with
-``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets
-at the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``,
-``results.md`` (tables, with the command and the machine) and PNG plots (the ``plots`` extra).
+it stopped. Cells run in ``--workers`` spawned processes (``--threads`` torch threads each, 1 by default), or as
+tasks of a Ray cluster with ``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the
+repository and the datasets at the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every
+evaluation), ``oos.csv``, ``results.md`` (tables, with the command and the machine) and PNG plots (the ``plots``
+extra).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--oos-episodes", type=int, default=10)
     parser.add_argument("--oos-start-step", type=int, default=500, help="agent steps before the perturbation")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes")
+    parser.add_argument("--threads", type=int, default=1, help="PyTorch threads of each cell")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the cells on a Ray cluster ('local': start one)")
     parser.add_argument("--report-only", action="store_true", help="only write the outputs of the finished cells")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "run"))
@@ -77,6 +79,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             config_algorithm(config, dataset)
         except ValueError as error:
             parser.error(str(error))
+    if args.threads < 1 or args.workers < 1:
+        parser.error(f"--threads {args.threads} and --workers {args.workers} must be at least 1")
     if args.budget % args.eval_freq:
         parser.error(f"--eval-freq {args.eval_freq} must divide --budget {args.budget} (the last evaluation)")
     return args
@@ -103,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> str:
         oos_episodes=args.oos_episodes,
         oos_start_step=args.oos_start_step,
         datasets_path=os.environ.get("MINARI_DATASETS_PATH", ""),
+        threads=args.threads,
     )
     cells = [(dataset, config, seed) for dataset in args.datasets for config in args.configs for seed in args.seeds]
     if not args.report_only:

@@ -34,7 +34,8 @@ def _results(out: Path) -> dict[Path, float]:
 
 def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
     out = tmp_path / "out"
-    common = ["--datasets", *hopper_ids, "--configs", "dasp-k2", "sacn", "--workers", "1", *TINY, "--out", str(out)]
+    common = ["--datasets", *hopper_ids, "--configs", "dasp-k2", "sacn", "--workers", "1", "--threads", "2", *TINY]
+    common += ["--out", str(out)]
     argv = [*common, "--seeds", "0"]
     text = run.main(argv)
     finished = _results(out)
@@ -166,6 +167,10 @@ def test_presets():
         run.parse_args(["--datasets", "a", "--budget", "100", "--eval-freq", "30"])
     with pytest.raises(SystemExit):
         run.parse_args(["--datasets", "a", "--configs", "cql"])
+    assert run.parse_args(["--datasets", "local/hopper/medium-v0"]).threads == 1
+    assert run.parse_args(["--datasets", "local/hopper/medium-v0", "--threads", "2"]).threads == 2
+    with pytest.raises(SystemExit):
+        run.parse_args(["--datasets", "local/hopper/medium-v0", "--threads", "0"])
 
 
 @pytest.mark.skipif(importlib.util.find_spec("d3rlpy") is None, reason="d3rlpy (anchors extra) not installed")
