@@ -48,6 +48,8 @@ from sb3_dasp.datasets.__main__ import main
 
 what, n, argv = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
 calls = [0]
+# Ctrl-C raises KeyboardInterrupt, as in a terminal, also where the tests run in the background (which ignores SIGINT)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 def at_call(original, when):
     def patched(*args, **kwargs):
