@@ -25,7 +25,7 @@ from sb3_dasp.presets import PRESET_NAMES, preset
 
 #: A configuration name of an SB3 algorithm (see the module docstring).
 CONFIG_PATTERN = re.compile(
-    r"(?P<algo>sacn|edac|rorl|dasp)(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
+    rf"(?P<algo>{'|'.join(ALGORITHMS)})(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
 )
 
 #: Name of the file that marks a finished cell.

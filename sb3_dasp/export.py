@@ -51,7 +51,6 @@ from sb3_dasp.version import __version__
 
 #: The formats of :func:`export_policy` and the suffix of their files.
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
-#: The algorithms whose models can be exported.
 #: Names of the exported graph's input and output.
 INPUT_NAME, OUTPUT_NAME = "obs", "action"
 #: The extra file of a TorchScript export that holds the metadata (``torch.jit.load(..., _extra_files=...)``).
