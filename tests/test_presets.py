@@ -215,11 +215,13 @@ def test_dasp_weights_match_the_authors_code(authors_text):
 
 @pytest.mark.parametrize("algo", ["rorl", "dasp"])
 def test_presets_are_fully_explicit_and_fresh(algo):
-    keys = RORL_KEYS if algo == "rorl" else DASP_KEYS
+    keys = (RORL_KEYS if algo == "rorl" else DASP_KEYS) | {"normalize_observations"}
     assert len(PRESET_NAMES) == 18
     for name in PRESET_NAMES:
         kwargs = preset(name, algo)
         assert set(kwargs) == keys, name
+        # RORL's published commands (its README) pass --norm_input for every MuJoCo run, attack runs included
+        assert kwargs.pop("normalize_observations") is True, name
         assert all(type(kwargs[key]) is (int if key in INT_KEYS else float) for key in kwargs), kwargs
         kwargs["num_samples"] = -1
         assert preset(name, algo)["num_samples"] > 0
@@ -280,6 +282,7 @@ def test_yaml_entries(file, algo, suffix):
     config = yaml.safe_load((REPO / "hyperparams" / f"{file}.yml").read_text())
     assert set(config) == {"Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"}
     allowed = (RORL_KEYS if algo == "rorl" else DASP_KEYS) | {"dataset", "n_timesteps", "policy"}
+    allowed |= {"normalize_observations"}
     for env_id, entry in config.items():
         name = entry["preset"]
         assert name == f"{env_id.split('-')[0].lower()}-medium{suffix}"
