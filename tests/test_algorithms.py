@@ -73,6 +73,37 @@ def test_log_std_is_clamped_to_its_bounds_and_they_are_saved(algo, hopper_datase
 
 
 @algos
+def test_authors_initialisation_and_it_is_saved(algo, hopper_dataset, tmp_path):
+    """``weight_init="authors"`` initialises as the RORL and DASP code (hidden biases 0.1, actor hidden weights
+    within 1/sqrt(out), small uniform output layers); the default is PyTorch's, and a loaded model keeps the
+    choice."""
+    default = make(algo, hopper_dataset, policy_kwargs=dict(net_arch=[32, 32]))
+    assert default.policy.weight_init == "pytorch"
+    assert not th.all(default.critic.hidden[0].bias == 0.1)
+    model = make(algo, hopper_dataset, policy_kwargs=dict(net_arch=[32, 32], weight_init="authors"))
+    actor, critic = model.policy.actor, model.critic
+    hidden = [layer for layer in actor.latent_pi if isinstance(layer, th.nn.Linear)]
+    assert [layer.in_features for layer in hidden] == [11, 32]
+    for layer in hidden:
+        assert th.all(layer.bias == 0.1)
+        assert layer.weight.abs().max() <= 1 / np.sqrt(layer.out_features)
+    # the first layer draws within 1/sqrt(32), well inside nn.Linear's 1/sqrt(11)
+    assert hidden[0].weight.abs().max() > 0.5 / np.sqrt(32)
+    for head in (actor.mu, actor.log_std):
+        assert 0 < head.weight.abs().max() <= 1e-3 and head.bias.abs().max() <= 1e-3
+    for layer in critic.hidden:
+        assert th.all(layer.bias == 0.1)
+        assert layer.weight.abs().max() <= 1 / np.sqrt(layer.weight.shape[1])
+    assert 0 < critic.out.weight.abs().max() <= 3e-3 and critic.out.bias.abs().max() <= 3e-3
+    assert th.equal(flat_params(critic), flat_params(model.critic_target))
+    model.learn(5)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model")
+    assert loaded.policy.weight_init == "authors"
+    assert th.equal(flat_params(loaded.actor), flat_params(model.actor))
+
+
+@algos
 def test_learn_is_offline_and_changes_the_policy(algo, hopper_dataset):
     env = StepCounter(gym.make("Hopper-v5"))
     model = algo("MlpPolicy", env, dataset=hopper_dataset, **ALGOS[algo])
@@ -190,6 +221,7 @@ def test_precisions_train(algo, hopper_dataset, precision):
 BAD_COMMON = [
     (dict(policy_kwargs=dict(log_std_bounds=(2.0, -5.0))), "log_std_bounds=(2.0, -5.0"),
     (dict(policy_kwargs=dict(log_std_bounds=(float("-inf"), 2.0))), "log_std_bounds=(-inf, 2.0"),
+    (dict(policy_kwargs=dict(weight_init="rlkit")), "weight_init='rlkit' is not one of"),
     (dict(batch_size=0), "batch_size=0"),
     (dict(gamma=2.0), "gamma=2.0"),
     (dict(gamma=-1.0), "gamma=-1.0"),

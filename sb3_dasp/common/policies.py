@@ -14,13 +14,18 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
-from sb3_dasp.common.ensemble import VectorizedCritic
+from sb3_dasp.common.ensemble import EnsembleLinear, VectorizedCritic
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
 
 #: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_NET_ARCH = [256, 256, 256]
 #: The range of the actor's log std: (-5, 2), as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_LOG_STD_BOUNDS = (-5.0, 2.0)
+#: Initialisations of actor and critics: ``"pytorch"`` (``nn.Linear``'s default) or ``"authors"`` (the RORL and DASP
+#: code's, see :func:`init_like_authors`).
+WEIGHT_INITS = ("pytorch", "authors")
+#: The authors' constant hidden bias and the half-widths of their uniform output layers (critics, actor heads).
+AUTHORS_HIDDEN_BIAS, AUTHORS_CRITIC_OUT_W, AUTHORS_ACTOR_OUT_W = 0.1, 3e-3, 1e-3
 
 
 class NormalizedFlattenExtractor(FlattenExtractor):
@@ -116,6 +121,36 @@ class OfflineActor(Actor):
         return self.squash(mean, log_std)
 
 
+@th.no_grad()
+def init_like_authors(module: nn.Module) -> None:
+    """Initialise an actor or critic ensemble as the RORL and DASP code do (rlkit's networks).
+
+    Hidden biases are 0.1. The critics' hidden weights keep U(+-1/sqrt(in)), which is what both codes draw; their
+    output layer is U(+-3e-3). The actor's hidden weights are U(+-1/sqrt(out)), because rlkit's ``fanin_init``
+    reads the first dimension of an ``nn.Linear`` weight (its output size), and its mean and log std heads are
+    U(+-1e-3).
+
+    :param module: an :class:`OfflineActor` or a :class:`~sb3_dasp.common.ensemble.VectorizedCritic`
+    """
+    if isinstance(module, VectorizedCritic):
+        for member_layer in cast(list[EnsembleLinear], module.hidden):
+            member_layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
+        module.out.weight.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
+        module.out.bias.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
+        return
+    assert isinstance(module, OfflineActor)
+    for layer in module.latent_pi:
+        if isinstance(layer, nn.Linear):
+            bound = 1.0 / math.sqrt(layer.out_features)
+            layer.weight.uniform_(-bound, bound)
+            layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
+    # with gSDE the log std is a parameter of its own, which keeps SB3's initial value
+    heads = [module.mu, module.log_std] if isinstance(module.log_std, nn.Linear) else [module.mu]
+    for head in cast(list[nn.Linear], heads):
+        head.weight.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
+        head.bias.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
+
+
 class OfflineSACPolicy(SACPolicy):
     """
     Policy of the offline SAC algorithms: SB3's SAC actor and a vectorised ensemble of ``n_critics`` Q-networks
@@ -140,6 +175,9 @@ class OfflineSACPolicy(SACPolicy):
     :param log_std_bounds: ``(min, max)`` the actor's log std is clamped to: (-5, 2) as in the actors of the RORL and
         DASP code (and CORL's SAC-N and EDAC), where SB3 uses (-20, 2). The floor bounds the policy-smoothing KL,
         whose mean term grows as 1 / std^2.
+    :param weight_init: how actor and critics are initialised, one of :data:`WEIGHT_INITS`: ``"pytorch"``
+        (``nn.Linear``'s default, as SB3 and CORL) or ``"authors"`` (the RORL and DASP code's,
+        :func:`init_like_authors`)
     """
 
     # the ensemble takes the place of SB3's ContinuousCritic: called alike, it returns one stacked tensor, not a tuple
@@ -166,7 +204,11 @@ class OfflineSACPolicy(SACPolicy):
         n_critics: int = 10,
         share_features_extractor: bool = False,
         log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
+        weight_init: str = "pytorch",
     ):
+        if weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
+        self.weight_init = weight_init
         low, high = (float(bound) for bound in log_std_bounds)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"log_std_bounds={log_std_bounds!r} must be two finite numbers (min, max) with min < max")
@@ -194,17 +236,24 @@ class OfflineSACPolicy(SACPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(log_std_bounds=self.log_std_bounds)
+        data.update(log_std_bounds=self.log_std_bounds, weight_init=self.weight_init)
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> OfflineActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return OfflineActor(**actor_kwargs, log_std_bounds=self.log_std_bounds).to(self.device)
+        actor = OfflineActor(**actor_kwargs, log_std_bounds=self.log_std_bounds)
+        if self.weight_init == "authors":
+            init_like_authors(actor)
+        return actor.to(self.device)
 
     # returns the ensemble, where SB3 annotates a ContinuousCritic (see the critic annotations above)
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> VectorizedCritic:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        return VectorizedCritic(**critic_kwargs).to(self.device)
+        critic = VectorizedCritic(**critic_kwargs)
+        # the target critic is made here too and then loads the critic's parameters (SB3's _build)
+        if self.weight_init == "authors":
+            init_like_authors(critic)
+        return critic.to(self.device)
 
     def set_observation_stats(self, mean: np.ndarray, std: np.ndarray) -> None:
         """Normalise the observations of actor and critics with these statistics (dataset mean and std).

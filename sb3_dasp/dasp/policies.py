@@ -46,6 +46,8 @@ class DASPPolicy(OfflineSACPolicy):
     :param share_features_extractor: whether actor and critics share the features extractor
     :param log_std_bounds: ``(min, max)`` the actor's log std is clamped to (see
         :class:`~sb3_dasp.common.policies.OfflineSACPolicy`)
+    :param weight_init: how actor and critics are initialised (see
+        :class:`~sb3_dasp.common.policies.OfflineSACPolicy`); the DASP model keeps its own initialisation
     :param dasp_model: which DASP model, ``"paper"`` or ``"authors"`` (see the module's two model classes)
     :param dasp_hidden_dim: width of the DASP model's hidden layers (None: 256 for the paper's model, 750 for the
         authors')
@@ -79,6 +81,7 @@ class DASPPolicy(OfflineSACPolicy):
         n_critics: int = 10,
         share_features_extractor: bool = False,
         log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
+        weight_init: str = "pytorch",
         dasp_model: str = "paper",
         dasp_hidden_dim: int | None = None,
         dasp_z_dim: int | None = None,
@@ -126,6 +129,7 @@ class DASPPolicy(OfflineSACPolicy):
             n_critics=n_critics,
             share_features_extractor=share_features_extractor,
             log_std_bounds=log_std_bounds,
+            weight_init=weight_init,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
