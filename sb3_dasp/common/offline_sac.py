@@ -30,6 +30,16 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 FINITE_CHECK_INTERVAL = 1000
 
 
+def saved_zip_path(path: str | pathlib.Path) -> pathlib.Path:
+    """The file SB3's ``load`` reads for ``path``: ``.zip`` is added to a path without suffix that does not exist.
+
+    :param path: the path a user gave
+    :return: the file
+    """
+    file = pathlib.Path(path)
+    return file if file.suffix or file.exists() else file.with_suffix(".zip")
+
+
 def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
     """The ``data`` JSON of a model zip that SB3's ``model.save`` wrote, read without loading the model: it names
     the policy class and, for this package's models, the ``algorithm`` that saved it.
@@ -39,8 +49,7 @@ def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
     :raises FileNotFoundError: when there is no such file
     :raises ValueError: naming the file, when it is not a zip with a readable ``data`` entry and a ``policy.pth``
     """
-    file = pathlib.Path(path)
-    file = file if file.suffix or file.exists() else file.with_suffix(".zip")
+    file = saved_zip_path(path)
     if not file.is_file():
         raise FileNotFoundError(f"No model file {str(file)!r}")
     try:
@@ -257,8 +266,7 @@ class OfflineSAC(SAC):
         """
         if isinstance(path, io.IOBase):
             return
-        file = pathlib.Path(path)
-        file = file if file.suffix or file.exists() else file.with_suffix(".zip")
+        file = saved_zip_path(path)
         data = read_saved_data(file)
         algorithm = data.get("algorithm")
         if algorithm != cls.__name__:
