@@ -146,11 +146,19 @@ def test_config_algorithm():
         "num_samples": 4,
         "policy_kwargs": {"dasp_forward_model": "residual"},
     }
+    algo, kwargs = common.config_algorithm("dasp-res-ainit", medium)
+    assert kwargs["policy_kwargs"] == {"dasp_forward_model": "residual", "weight_init": "authors"}
+    assert common.config_algorithm("rorl-ainit", medium)[1]["policy_kwargs"] == {"weight_init": "authors"}
+    assert common.config_algorithm("sacn-norm-ainit", medium) == (
+        SACN,
+        {"normalize_observations": True, "policy_kwargs": {"weight_init": "authors"}},
+    )
     assert common.config_algorithm("sacn", medium) == (SACN, {})
     assert common.config_algorithm("edac", medium) == (EDAC, {})
     assert common.config_algorithm("td3bc", medium) is None
     for config, match in (("cql", "Unknown"), ("dasp-res-a10", "Unknown"), ("sacn-k4", "need rorl"),
-                          ("rorl-a3", "need dasp"), ("edac-res", "need dasp")):  # fmt: skip
+                          ("rorl-a3", "need dasp"), ("edac-res", "need dasp"), ("rorl-norm", "already"),
+                          ("sacn-ainit-norm", "Unknown")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             common.config_algorithm(config, medium)
     with pytest.raises(ValueError, match="No preset for dataset 'local/ant/medium-v0'"):
