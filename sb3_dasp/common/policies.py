@@ -22,7 +22,7 @@ DEFAULT_NET_ARCH = [256, 256, 256]
 #: The range of the actor's log std: (-5, 2), as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_LOG_STD_BOUNDS = (-5.0, 2.0)
 #: Initialisations of actor and critics: ``"pytorch"`` (``nn.Linear``'s default) or ``"authors"`` (the RORL and DASP
-#: code's, see :func:`init_like_authors`).
+#: code's, see :func:`init_actor_like_authors` and :func:`init_critic_like_authors`).
 WEIGHT_INITS = ("pytorch", "authors")
 #: The authors' constant hidden bias and the half-widths of their uniform output layers (critics, actor heads).
 AUTHORS_HIDDEN_BIAS, AUTHORS_CRITIC_OUT_W, AUTHORS_ACTOR_OUT_W = 0.1, 3e-3, 1e-3
@@ -122,33 +122,36 @@ class OfflineActor(Actor):
 
 
 @th.no_grad()
-def init_like_authors(module: nn.Module) -> None:
-    """Initialise an actor or critic ensemble as the RORL and DASP code do (rlkit's networks).
+def init_actor_like_authors(actor: OfflineActor) -> None:
+    """Initialise the actor as the RORL and DASP code do (rlkit's ``TanhGaussianPolicy``): hidden weights
+    U(+-1/sqrt(out)), because rlkit's ``fanin_init`` reads the first dimension of an ``nn.Linear`` weight (its output
+    size), hidden biases 0.1, mean and log std heads U(+-1e-3).
 
-    Hidden biases are 0.1. The critics' hidden weights keep U(+-1/sqrt(in)), which is what both codes draw; their
-    output layer is U(+-3e-3). The actor's hidden weights are U(+-1/sqrt(out)), because rlkit's ``fanin_init``
-    reads the first dimension of an ``nn.Linear`` weight (its output size), and its mean and log std heads are
-    U(+-1e-3).
-
-    :param module: an :class:`OfflineActor` or a :class:`~sb3_dasp.common.ensemble.VectorizedCritic`
+    :param actor: the actor
     """
-    if isinstance(module, VectorizedCritic):
-        for member_layer in cast(list[EnsembleLinear], module.hidden):
-            member_layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
-        module.out.weight.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
-        module.out.bias.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
-        return
-    assert isinstance(module, OfflineActor)
-    for layer in module.latent_pi:
+    for layer in actor.latent_pi:
         if isinstance(layer, nn.Linear):
             bound = 1.0 / math.sqrt(layer.out_features)
             layer.weight.uniform_(-bound, bound)
             layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
     # with gSDE the log std is a parameter of its own, which keeps SB3's initial value
-    heads = [module.mu, module.log_std] if isinstance(module.log_std, nn.Linear) else [module.mu]
+    heads = [actor.mu, actor.log_std] if isinstance(actor.log_std, nn.Linear) else [actor.mu]
     for head in cast(list[nn.Linear], heads):
         head.weight.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
         head.bias.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
+
+
+@th.no_grad()
+def init_critic_like_authors(critic: VectorizedCritic) -> None:
+    """Initialise a critic ensemble as the RORL and DASP code do (``ParallelizedEnsembleFlattenMLP``): hidden
+    biases 0.1, output layer U(+-3e-3); the hidden weights keep their U(+-1/sqrt(in)), which both codes draw.
+
+    :param critic: the ensemble
+    """
+    for layer in cast(list[EnsembleLinear], critic.hidden):
+        layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
+    critic.out.weight.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
+    critic.out.bias.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
 
 
 class OfflineSACPolicy(SACPolicy):
@@ -177,7 +180,7 @@ class OfflineSACPolicy(SACPolicy):
         whose mean term grows as 1 / std^2.
     :param weight_init: how actor and critics are initialised, one of :data:`WEIGHT_INITS`: ``"pytorch"``
         (``nn.Linear``'s default, as SB3 and CORL) or ``"authors"`` (the RORL and DASP code's,
-        :func:`init_like_authors`)
+        :func:`init_actor_like_authors`, :func:`init_critic_like_authors`)
     """
 
     # the ensemble takes the place of SB3's ContinuousCritic: called alike, it returns one stacked tensor, not a tuple
@@ -243,7 +246,7 @@ class OfflineSACPolicy(SACPolicy):
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         actor = OfflineActor(**actor_kwargs, log_std_bounds=self.log_std_bounds)
         if self.weight_init == "authors":
-            init_like_authors(actor)
+            init_actor_like_authors(actor)
         return actor.to(self.device)
 
     # returns the ensemble, where SB3 annotates a ContinuousCritic (see the critic annotations above)
@@ -252,7 +255,7 @@ class OfflineSACPolicy(SACPolicy):
         critic = VectorizedCritic(**critic_kwargs)
         # the target critic is made here too and then loads the critic's parameters (SB3's _build)
         if self.weight_init == "authors":
-            init_like_authors(critic)
+            init_critic_like_authors(critic)
         return critic.to(self.device)
 
     def set_observation_stats(self, mean: np.ndarray, std: np.ndarray) -> None:
