@@ -55,6 +55,18 @@ def diagnose(path: str) -> None:
         print(f"  mean over the episode: Q {q.mean():.1f}, G {returns.mean():.1f}")
 
 
+def data_terminations(dataset_id: str) -> None:
+    final = np.array(
+        [e.observations[-1] for e in minari.load_dataset(dataset_id).iterate_episodes() if e.terminations[-1]]
+    )
+    fell = final[:, 0] < 0.7
+    tilted_back = ~fell & (final[:, 1] < -0.2)
+    tilted_forward = ~fell & (final[:, 1] > 0.2)
+    print(f"{dataset_id}: {len(final)} terminations: height < 0.7: {fell.sum()}, tall and tilted back: ", end="")
+    print(f"{tilted_back.sum()}, tall and tilted forward: {tilted_forward.sum()}")
+
+
 if __name__ == "__main__":
+    data_terminations("bench100k/hopper/medium-v0")
     for zip_path in sys.argv[1:]:
         diagnose(zip_path)
