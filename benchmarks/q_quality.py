@@ -11,6 +11,11 @@ transition is the discounted sum of the rewards to the end of its episode; trans
 remaining steps carry more than 1% of the discount mass are left out, so G is within 1% of the true discounted
 return of the behaviour policy. Printed and written to ``--out`` (markdown), per grid and configuration over seeds:
 the last normalised score, the min-over-critics Q, its bias ``Q - G`` and its correlation with G.
+
+``--episodes N`` also rolls each model's deterministic policy for N episodes in the dataset's environment and
+compares the critics' Q(s, pi(s)) at the states it visits with the discounted return it got from each on (the same
+1% rule for truncated episodes): whether the critics overrate the states the policy itself reaches, which the
+dataset's transitions do not show.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import minari
 import numpy as np
 import torch as th
@@ -40,6 +46,26 @@ from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.datasets import resolve_dataset
 
 
+def discounted_returns(rewards: np.ndarray, terminated: bool, gamma: float) -> np.ndarray:
+    """The discounted return from each step of an episode on, for the steps where it is within 1% of the true one:
+    every step of a terminated episode, and of a truncated one those whose remaining steps carry more than 1% of the
+    discount mass.
+
+    :param rewards: the episode's rewards
+    :param terminated: whether it ended in a termination (not a truncation)
+    :param gamma: discount factor
+    :return: the returns of the kept steps (the first ones)
+    """
+    horizon = math.ceil(math.log(0.01) / math.log(gamma))  # gamma ** horizon < 0.01
+    discounted = np.zeros(len(rewards))
+    running = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        running = float(rewards[t]) + gamma * running
+        discounted[t] = running
+    keep = len(rewards) if terminated else max(len(rewards) - horizon, 0)
+    return discounted[:keep]
+
+
 def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Observations, actions and discounted returns-to-go of the transitions whose return-to-go is within 1%.
 
@@ -47,19 +73,41 @@ def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarr
     :param gamma: discount factor
     :return: ``(observations, actions, returns)`` of the kept transitions
     """
-    horizon = math.ceil(math.log(0.01) / math.log(gamma))  # gamma ** horizon < 0.01
     observations, actions, returns = [], [], []
     for episode in dataset.iterate_episodes():
-        rewards = np.asarray(episode.rewards, dtype=np.float64)
-        discounted = np.zeros(len(rewards))
-        running = 0.0
-        for t in range(len(rewards) - 1, -1, -1):
-            running = rewards[t] + gamma * running
-            discounted[t] = running
-        keep = len(rewards) if episode.terminations[-1] else max(len(rewards) - horizon, 0)
-        observations.append(episode.observations[:keep])
-        actions.append(episode.actions[:keep])
-        returns.append(discounted[:keep])
+        kept = discounted_returns(np.asarray(episode.rewards, dtype=np.float64), bool(episode.terminations[-1]), gamma)
+        observations.append(episode.observations[: len(kept)])
+        actions.append(episode.actions[: len(kept)])
+        returns.append(kept)
+    return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
+
+
+def own_episodes(
+    model: OfflineSAC, env: gym.Env, episodes: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The states of the model's own deterministic episodes, its actions there (in the critics' [-1, 1] scale) and
+    the discounted return the episode got from each on, for the steps where it is within 1%.
+
+    :param model: the model
+    :param env: its environment
+    :param episodes: number of episodes, reset with seeds ``seed``, ``seed + 1``, ...
+    :param seed: the first episode's seed
+    :return: ``(observations, actions, returns)`` of the kept steps
+    """
+    observations, actions, returns = [], [], []
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=seed + episode)
+        states, taken, rewards, terminated, truncated = [], [], [], False, False
+        while not (terminated or truncated):
+            action, _ = model.predict(observation, deterministic=True)
+            states.append(observation)
+            taken.append(model.policy.scale_action(action))
+            observation, reward, terminated, truncated, _ = env.step(action)
+            rewards.append(float(reward))
+        kept = discounted_returns(np.asarray(rewards), bool(terminated), model.gamma)
+        observations.append(np.asarray(states[: len(kept)]))
+        actions.append(np.asarray(taken[: len(kept)]))
+        returns.append(kept)
     return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
 
 
@@ -115,6 +163,9 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--configs", nargs="+", default=None, help="configurations to include (default: all)")
     parser.add_argument("--states", type=int, default=5000, help="dataset transitions per model")
     parser.add_argument("--seed", type=int, default=0, help="seed of the transitions' draw")
+    parser.add_argument(
+        "--episodes", type=int, default=0, help="also the critics' Q on this many of each policy's own episodes"
+    )
     parser.add_argument("--out", default=None, help="markdown output (default: <first grid>/q_quality.md)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
@@ -125,6 +176,8 @@ def main(argv: list[str] | None = None) -> str:
     args = parser.parse_args(argv)
     if args.states < 2:
         parser.error(f"--states {args.states}: need at least 2 transitions for a correlation")
+    if args.episodes < 0:
+        parser.error(f"--episodes {args.episodes}: pass 0 (the data only) or more")
     out = Path(args.out) if args.out else Path(args.grids[0]) / "q_quality.md"
     refuse_overwrite(out, overwrite=args.overwrite)
     th.set_num_threads(1)
@@ -148,6 +201,10 @@ def main(argv: list[str] | None = None) -> str:
             pick = np.random.default_rng(args.seed).choice(len(returns), min(args.states, len(returns)), replace=False)
             data[key] = observations[pick], actions[pick], returns[pick]
         fit = critic_fit(model, *data[key])
+        if args.episodes:
+            env = gym.make(resolve_dataset(result["dataset"], download=False).env_spec)
+            own = critic_fit(model, *own_episodes(model, env, args.episodes, args.seed))
+            fit.update({f"{name}_own": value for name, value in own.items() if name != "corr"})
         fit["score"] = result["evaluations"][-1]["normalized_score"]
         fit["steps"] = model.num_timesteps
         rows[str(grid), model.precision, result["config"]].append(fit)
@@ -159,16 +216,19 @@ def main(argv: list[str] | None = None) -> str:
         f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
         "",
         "| Grid | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
-        "| Corr(Q, G) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| Corr(Q, G) |" + (" Q on own episodes | their return | Bias |" if args.episodes else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if args.episodes else ""),
     ]
+    if args.episodes:
+        lines[2:2] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
     for (grid, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
+        own = "".join(f" {mean_std(column[name])} |" for name in ("q_own", "return_own", "bias_own") if name in column)
         lines.append(
             f"| {grid} | {precision} | {config} | {len(fits)} | {'/'.join(str(int(n)) for n in column['steps'])} | "
             f"{mean_std(column['score'])} | "
             f"{mean_std(column['q'])} | {mean_std(column['return'])} | {mean_std(column['bias'])} | "
-            f"{mean_std(column['corr'], digits=2)} |"
+            f"{mean_std(column['corr'], digits=2)} |{own}"
         )
     report = "\n".join(lines) + "\n"
     with atomic_write(out, "w") as file:

@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+import gymnasium
 import minari
 import numpy as np
 import pytest
@@ -103,6 +104,30 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert "| fp32 | sacn | 2 | 40/40 |" in text
     with pytest.raises(SystemExit, match="No SB3 cells"):
         q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
+    text = q_quality.main([str(out), "--states", "50", "--episodes", "1", "--out", str(tmp_path / "own.md")])
+    row = next(line for line in text.splitlines() if line.startswith(f"| {out} |"))
+    assert "| Q on own episodes | their return | Bias |" in text and row.count("|") == 14
+    with pytest.raises(SystemExit):
+        q_quality.main([str(out), "--episodes", "-1", "--out", str(tmp_path / "bad.md")])
+
+
+def test_own_episodes_returns(hopper_ids):
+    model = SACN("MlpPolicy", dataset=hopper_ids[0], n_critics=2, seed=0)
+    env = gymnasium.make("Hopper-v5")
+    observations, actions, returns = q_quality.own_episodes(model, env, episodes=2, seed=3)
+    # the same first episode again, by hand: a seeded reset and a deterministic policy repeat it
+    observation, _ = env.reset(seed=3)
+    rewards, done = [], False
+    while not done:
+        action, _ = model.predict(observation, deterministic=True)
+        observation, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(reward)
+        done = terminated or truncated
+    assert terminated  # an untrained hopper falls: every step is kept
+    assert returns[0] == pytest.approx(sum(model.gamma**t * r for t, r in enumerate(rewards)))
+    assert returns[len(rewards) - 1] == pytest.approx(rewards[-1])
+    assert len(observations) == len(actions) == len(returns) > len(rewards)
+    assert np.abs(actions).max() <= 1.0
 
 
 def test_returns_to_go(hopper_ids):
