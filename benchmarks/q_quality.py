@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> str:
         "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if args.episodes else ""),
     ]
     if args.episodes:
-        lines[2:2] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
+        lines[4:4] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
     for (grid, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
         own = "".join(f" {mean_std(column[name])} |" for name in ("q_own", "return_own", "bias_own") if name in column)
