@@ -144,6 +144,24 @@ def test_learn_twice_continues(algo, hopper_dataset):
 
 
 @algos
+def test_a_stopped_run_continues_as_if_never_stopped(algo, hopper_dataset, tmp_path):
+    # a run checkpointed at step 10 and left alone, against the checkpoint loaded in a fresh process state
+    model = make(algo, hopper_dataset, normalize_observations=True)
+    model.learn(20, callback=CheckpointCallback(save_freq=10, save_path=str(tmp_path)))
+    th.manual_seed(123)  # whatever the streams are when the stopped run is picked up
+    np.random.seed(123)
+    resumed = algo.load(tmp_path / "rl_model_10_steps.zip", dataset=hopper_dataset)
+    resumed.learn(10, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 20
+    assert th.equal(flat_params(resumed.policy), flat_params(model.policy))
+    # a new run from a loaded model draws from the streams as they are, and the saved ones are used once
+    fresh = algo.load(tmp_path / "rl_model_10_steps.zip", dataset=hopper_dataset)
+    fresh.learn(10)
+    assert not th.equal(flat_params(fresh.policy), flat_params(model.policy))
+    assert resumed._random_states is None and fresh._random_states is None and model._random_states is None
+
+
+@algos
 def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_path):
     model = make(algo, hopper_dataset, learning_rate=LinearSchedule(1e-3, 1e-4, 1.0))
     model.set_logger(configure(str(tmp_path / "log"), ["csv", "tensorboard"]))

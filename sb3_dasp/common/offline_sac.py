@@ -21,6 +21,7 @@ from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.common.policies import MlpPolicy, OfflineActor, OfflineSACPolicy
 from sb3_dasp.common.precision import check_precision, resolve_precision
+from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_ent_coef, check_number
 from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
 
@@ -185,6 +186,8 @@ class OfflineSAC(SAC):
         self.normalize_observations = normalize_observations
         self.precision = precision
         self._train_stats: dict[str, th.Tensor] = {}
+        #: The random streams at the last save, set only while saving and in a loaded model (see :meth:`learn`)
+        self._random_states: dict[str, Any] | None = None
         if self._dataset is not None:
             check_env_matches(self._dataset, self.observation_space, self.action_space)
         if _init_setup_model:
@@ -282,7 +285,8 @@ class OfflineSAC(SAC):
     ) -> None:
         """Save the model as SB3 does, atomically: the zip is written aside and renamed over ``path`` when complete,
         so an interrupted or failed save leaves the previous file intact. A model whose parameters hold NaN or
-        inf is refused.
+        inf is refused. The zip also holds the random streams of this moment, which a continued :meth:`learn` of
+        the loaded model draws from.
 
         :param path: where to save (``.zip`` is added to a path without suffix), or a file object
         :param exclude: attributes not to save, besides the default ones
@@ -296,7 +300,11 @@ class OfflineSAC(SAC):
                 f"Not saving {path}: the parameters {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} hold NaN or "
                 "inf (training diverged; see the error learn() raised)"
             )
-        atomic_save(path, lambda file: super(OfflineSAC, self).save(file, exclude, include), default_suffix="zip")
+        self._random_states = random_states(self.device)
+        try:
+            atomic_save(path, lambda file: super(OfflineSAC, self).save(file, exclude, include), default_suffix="zip")
+        finally:
+            self._random_states = None
 
     def learn(
         self: SelfOfflineSAC,
@@ -311,6 +319,10 @@ class OfflineSAC(SAC):
 
         ``num_timesteps`` counts gradient steps, so schedules, callbacks (``EvalCallback``,
         ``CheckpointCallback``, ...), the progress bar and the logger work as with online SAC.
+
+        A saved model holds the random streams of the moment it was saved (torch's and NumPy's). A loaded one that
+        continues (``reset_num_timesteps=False``) draws from them again, so a run saved by a callback, stopped and
+        continued gives the same parameters as the same run left alone, on the same machine.
 
         :param total_timesteps: number of gradient steps
         :param callback: callback(s) called after every gradient step
@@ -330,6 +342,9 @@ class OfflineSAC(SAC):
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
+        if self._random_states is not None and not reset_num_timesteps:
+            set_random_states(self._random_states)
+        self._random_states = None  # only the first learn() after load() continues the saved streams
         callback.on_training_start(locals(), globals())
         self._before_training(progress_bar)
         check_interval = log_interval or FINITE_CHECK_INTERVAL

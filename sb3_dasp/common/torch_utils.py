@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator
+from typing import Any
 
+import numpy as np
 import torch as th
 from torch import nn
 
@@ -62,3 +64,28 @@ def perturb(obs: th.Tensor, num_samples: int, eps: float, scale: th.Tensor | flo
     """
     offsets = 2 * eps * scale * (th.rand(num_samples, obs.shape[-1], device=obs.device) - 0.5)
     return (obs.unsqueeze(0) + offsets.unsqueeze(1)).reshape(-1, obs.shape[-1])
+
+
+def random_states(device: th.device) -> dict[str, Any]:
+    """The global random streams training draws from: torch's (and CUDA's, on a CUDA device) and NumPy's (SB3's
+    replay buffer samples with it).
+
+    :param device: the model's device
+    :return: the states, for :func:`set_random_states`
+    """
+    states: dict[str, Any] = {"torch": th.get_rng_state(), "numpy": np.random.get_state()}
+    if device.type == "cuda":
+        states["cuda"] = th.cuda.get_rng_state_all()
+    return states
+
+
+def set_random_states(states: dict[str, Any]) -> None:
+    """Put the global random streams back where :func:`random_states` found them (CUDA's only where CUDA is
+    available).
+
+    :param states: what :func:`random_states` returned
+    """
+    th.set_rng_state(states["torch"])
+    np.random.set_state(states["numpy"])
+    if "cuda" in states and th.cuda.is_available():
+        th.cuda.set_rng_state_all(states["cuda"])
