@@ -1,10 +1,14 @@
 """The grid of a benchmark run: its cells (dataset x configuration x seed), how they run, and their result files.
 
 A cell trains one configuration on one dataset with one seed at the run's gradient budget, evaluating it on the
-dataset's environment every ``eval_freq`` steps (:func:`run_cell`). Its result is written atomically to
-``<out>/cells/<dataset>/<config>/seed<k>/result.json`` when it ends, with the models and ``evaluations.npz``
-beside it; a cell with that file is skipped, so a run resumes where it stopped (:func:`run_grid`). The cells run in
-this process, in spawned worker processes or as tasks of a Ray cluster.
+dataset's environment every ``eval_freq`` steps (:func:`run_cell`), each evaluation's episodes seeded by its step.
+Its result is written atomically to ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` when it ends, with the
+models and ``evaluations.npz`` beside it; a cell with that file is skipped, so a run resumes where it stopped
+(:func:`run_grid`). A cell of an SB3 configuration stopped mid-way (the machine went, the session ended) goes on
+from its last evaluation's ``last_model.zip``, and ends with the parameters and evaluations it would have had if
+never stopped (on the same machine); ``cell_settings.json`` beside it holds the settings it started with, and
+another run's settings are refused. The cells run in this process, in spawned worker processes or as tasks of a Ray
+cluster.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
+from math import nan
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +40,9 @@ from sb3_dasp.oos import evaluate_oos
 
 #: Settings that may differ between the invocations of one grid.
 FREE_SETTINGS = ("out_dir", "datasets_path")
+
+#: The file of a cell's folder that holds the settings it started with (see :func:`stopped_cell`).
+CELL_SETTINGS_FILE = "cell_settings.json"
 
 #: Columns of an evaluation in ``evaluations.csv`` (and keys of a cell result's ``evaluations``).
 EVAL_KEYS = ("step", "mean_return", "std_return", "normalized_score", "normalized_score_std")
@@ -96,16 +104,41 @@ def _eval_env(dataset: minari.MinariDataset, seed: int) -> DummyVecEnv:
     return env
 
 
+def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
+    """Whether ``folder`` holds a cell stopped after an evaluation, started with these settings, to go on from.
+
+    :param folder: The cell's folder.
+    :param started_with: What its ``cell_settings.json`` must hold: the cell and the run's settings but the free ones.
+    :return: True when its ``last_model.zip``, ``evaluations.npz`` and ``cell_settings.json`` are there.
+    :raises ValueError: When the stopped cell started with other settings.
+    """
+    files = [folder / name for name in ("last_model.zip", "evaluations.npz", CELL_SETTINGS_FILE)]
+    if not all(file.exists() for file in files):
+        if files[0].exists():
+            print(f"{folder}: its stopped run left no {CELL_SETTINGS_FILE}, starting the cell again", flush=True)
+        return False
+    found = json.loads(files[2].read_text())
+    if found != started_with:
+        changed = {key: (found.get(key), value) for key, value in started_with.items() if found.get(key) != value}
+        raise ValueError(
+            f"The stopped cell {folder} started with other settings (found, now): {changed}; use another --out, "
+            "or remove the folder to start it again"
+        )
+    return True
+
+
 def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dict[str, Any]:
     """
-    Train and evaluate one cell (in a worker: one torch thread).
+    Train and evaluate one cell (in a worker: one torch thread), or go on with one that was stopped.
 
     :param dataset_id: Minari dataset id (stored locally).
     :param config: Configuration name.
     :param seed: Seed of training and of the evaluation episodes.
     :param settings: Run settings.
-    :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``train_seconds``,
-        ``steps_per_second`` and, with ``settings.oos``, the rows of ``evaluate_oos``.
+    :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``resumed_from``
+        (the step a stopped cell went on from, 0 for one run in one go), ``train_seconds`` and
+        ``steps_per_second`` (of the steps trained by this call) and, with ``settings.oos``, the rows of
+        ``evaluate_oos``.
     """
     th.set_num_threads(settings.threads)
     if settings.datasets_path:
@@ -118,6 +151,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     eval_seed = 10_000 + seed
     algorithm = config_algorithm(config, dataset_id)
     kwargs = None if algorithm is None else algorithm[1]
+    resumed_from = 0
     start = time.time()
     if algorithm is None:
         from benchmarks.anchors import train_td3bc
@@ -145,15 +179,24 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             kwargs["n_critics"] = settings.n_critics
         if algo is DASP:
             kwargs["dasp_pretrain_steps"] = settings.pretrain_steps
-        model = algo(
-            "MlpPolicy",
-            dataset=dataset,
-            batch_size=settings.batch_size,
-            precision=settings.precision,
-            download=False,
-            seed=seed,
-            **kwargs,
-        )
+        started_with = {"dataset": dataset_id, "config": config, "seed": seed, "settings": asdict(settings)}
+        for key in FREE_SETTINGS:
+            del started_with["settings"][key]
+        if stopped_cell(folder, started_with):
+            model = algo.load(folder / "last_model.zip", dataset=dataset)
+            resumed_from = model.num_timesteps
+        else:
+            with atomic_write(folder / CELL_SETTINGS_FILE, "w") as file:
+                file.write(json.dumps(started_with, indent=1))
+            model = algo(
+                "MlpPolicy",
+                dataset=dataset,
+                batch_size=settings.batch_size,
+                precision=settings.precision,
+                download=False,
+                seed=seed,
+                **kwargs,
+            )
         callback = NormalizedEvalCallback(
             _eval_env(dataset, eval_seed),
             dataset=dataset,
@@ -162,8 +205,11 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             log_path=str(folder),
             best_model_save_path=str(folder),
             verbose=0,
+            eval_seed=eval_seed,
         )
-        model.learn(settings.budget, callback=callback)
+        if resumed_from:
+            callback.load_evaluations(str(folder / "evaluations.npz"), until=resumed_from)
+        model.learn(settings.budget - resumed_from, callback=callback, reset_num_timesteps=not resumed_from)
         for step, returns, scores in zip(
             callback.evaluations_timesteps,
             callback.evaluations_results,
@@ -188,8 +234,9 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         "config_kwargs": kwargs,
         "settings": asdict(settings),
         "evaluations": evaluations,
+        "resumed_from": resumed_from,
         "train_seconds": train_seconds,
-        "steps_per_second": settings.budget / train_seconds,
+        "steps_per_second": (settings.budget - resumed_from) / train_seconds if settings.budget > resumed_from else nan,
     }
     if settings.oos:
         result["oos"] = evaluate_oos(

@@ -17,11 +17,13 @@ method may not do) only in its own column. ``--oos`` also evaluates the final mo
 
 A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` atomically when
 it ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
-it stopped. Cells run in ``--workers`` spawned processes (``--threads`` torch threads each, 1 by default), or as
-tasks of a Ray cluster with ``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the
-repository and the datasets at the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every
-evaluation), ``oos.csv``, ``results.md`` (tables, with the command and the machine) and PNG plots (the ``plots``
-extra).
+it stopped, and a cell of an SB3 configuration stopped mid-way goes on from its last evaluation's model, ending as it
+would have if never stopped (``cell_settings.json`` holds the settings it started with; other ones are refused).
+Each evaluation's episodes are seeded by its step. Cells run in ``--workers`` spawned processes (``--threads``
+torch threads each, 1 by default), or as tasks of a Ray cluster with ``--ray ADDRESS`` (``local`` starts one here;
+the ``ray`` extra): its nodes need the repository and the datasets at the same paths. At the end, from every cell
+of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``, ``results.md`` (tables, with the command and the
+machine) and PNG plots (the ``plots`` extra).
 """
 
 from __future__ import annotations

@@ -163,6 +163,10 @@ class NormalizedEvalCallback(EvalCallback):
     :param render: Whether to render the environment during evaluation.
     :param verbose: 0 for no output, 1 for the evaluation results.
     :param warn: Passed to ``evaluate_policy`` (warns when ``eval_env`` is not wrapped in ``Monitor``).
+    :param eval_seed: When set, ``eval_env`` is reseeded with ``eval_seed + num_timesteps`` before each
+        evaluation, so that an evaluation's episodes depend on its step only: a run stopped and continued
+        (:meth:`load_evaluations`) evaluates as the same run left alone. None: the env's streams go on from one
+        evaluation to the next, as with ``EvalCallback``.
     """
 
     def __init__(
@@ -181,6 +185,7 @@ class NormalizedEvalCallback(EvalCallback):
         render: bool = False,
         verbose: int = 1,
         warn: bool = True,
+        eval_seed: int | None = None,
     ):
         super().__init__(
             eval_env,
@@ -196,8 +201,32 @@ class NormalizedEvalCallback(EvalCallback):
             warn=warn,
         )
         self.references = reference_scores(dataset, ref_min_score, ref_max_score)
+        self.eval_seed = eval_seed
         self.evaluations_normalized: list[list[float]] = []
         self.last_normalized_score = -np.inf
+
+    def load_evaluations(self, path: str, until: int) -> None:
+        """Take up the evaluations a stopped run wrote, so that ``evaluations.npz`` and the best model go on where
+        it stopped: those of ``path`` up to step ``until`` (the step of the saved model that is continued; a later
+        one, written before the run stopped, is dropped and made again).
+
+        :param path: the stopped run's ``evaluations.npz``
+        :param until: the step the continued model starts from
+        """
+        with np.load(path) as saved:
+            keep = saved["timesteps"] <= until
+            self.evaluations_timesteps = saved["timesteps"][keep].tolist()
+            self.evaluations_results = saved["results"][keep].tolist()
+            self.evaluations_length = saved["ep_lengths"][keep].tolist()
+            if "normalized_results" in saved:
+                self.evaluations_normalized = saved["normalized_results"][keep].tolist()
+            if "successes" in saved:
+                self.evaluations_successes = saved["successes"][keep].tolist()
+        if self.evaluations_results:
+            self.best_mean_reward = max(float(np.mean(returns)) for returns in self.evaluations_results)
+            self.last_mean_reward = float(np.mean(self.evaluations_results[-1]))
+        if self.evaluations_normalized:
+            self.last_normalized_score = float(np.mean(self.evaluations_normalized[-1]))
 
     def _on_step(self) -> bool:
         # EvalCallback records and dumps the logger inside its _on_step, so the normalised score must be recorded
@@ -210,6 +239,8 @@ class NormalizedEvalCallback(EvalCallback):
             except AttributeError as e:
                 raise AssertionError("Training and eval env are not wrapped the same way (VecNormalize).") from e
         self._is_success_buffer = []
+        if self.eval_seed is not None:
+            self.eval_env.seed(self.eval_seed + self.num_timesteps)
         episode_rewards, episode_lengths = evaluate_policy(
             self.model,
             self.eval_env,

@@ -189,6 +189,42 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
     assert callback.last_normalized_score == pytest.approx(80.0)
 
 
+def test_seeded_evaluations_and_a_continued_run(datasets, tmp_path):
+    model = tiny_sac()
+    model.set_logger(configure(None, []))
+
+    def evaluate_at(callback: NormalizedEvalCallback, steps: list[int]) -> None:
+        callback.init_callback(model)
+        for step in steps:
+            model.num_timesteps = step
+            assert callback.on_step()
+
+    def seeded(folder: str) -> NormalizedEvalCallback:
+        env = Monitor(pendulum())
+        kwargs = dict(n_eval_episodes=2, eval_freq=1, log_path=str(tmp_path / folder), verbose=0, eval_seed=7)
+        return NormalizedEvalCallback(env, dataset="test/pendulum/refs-v0", **kwargs)
+
+    left_alone = seeded("a")
+    evaluate_at(left_alone, [2, 4, 6])
+    continued = seeded("b")  # a fresh env, and the first run's file taken up to step 4 (its step-6 entry dropped)
+    continued.load_evaluations(str(tmp_path / "a" / "evaluations.npz"), until=4)
+    assert continued.evaluations_timesteps == [2, 4] and len(continued.evaluations_normalized) == 2
+    evaluate_at(continued, [6])
+    expected, found = np.load(tmp_path / "a" / "evaluations.npz"), np.load(tmp_path / "b" / "evaluations.npz")
+    assert expected.files == found.files
+    for key in expected.files:
+        np.testing.assert_array_equal(expected[key], found[key])
+    assert continued.best_mean_reward == left_alone.best_mean_reward
+    assert continued.last_normalized_score == left_alone.last_normalized_score
+    # unseeded, the env's streams go on: the same policy scores otherwise at its next evaluation
+    kwargs = dict(n_eval_episodes=2, eval_freq=1, log_path=str(tmp_path / "c"), verbose=0)
+    unseeded = NormalizedEvalCallback(Monitor(pendulum()), dataset=datasets[0], **kwargs)
+    unseeded.eval_env.seed(7 + 2)
+    evaluate_at(unseeded, [2, 4])
+    assert unseeded.evaluations_results[0] == expected["results"][0].tolist()
+    assert unseeded.evaluations_results[1] != expected["results"][1].tolist()
+
+
 def test_callback_without_references_logs_returns_only(tmp_path):
     model = tiny_sac()
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))

@@ -12,9 +12,11 @@ import gymnasium
 import minari
 import numpy as np
 import pytest
+import torch as th
 
-from benchmarks import common, load_speed, oos_eval, q_quality, report, run
+from benchmarks import common, grid, load_speed, oos_eval, q_quality, report, run
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.evaluation import NormalizedEvalCallback
 from sb3_dasp.presets import preset
 from tests.helpers import HOPPER_REFS, collect
 
@@ -66,6 +68,48 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
     assert "4 of 8 cells finished" in text and _results(out) == finished
     with pytest.raises(ValueError, match="other settings"):
         run.main([*argv, "--budget", "20"])
+
+
+class Stop(Exception):
+    """The machine going away in the middle of a cell."""
+
+
+def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkeypatch, capsys):
+    argv = ["--datasets", hopper_ids[0], "--configs", "rorl-k2", "--seeds", "0", "--workers", "1", *TINY]
+    run.main([*argv, "--out", str(tmp_path / "alone")])
+    save_model = NormalizedEvalCallback._save_model
+
+    def stop_after_the_first_evaluation(self, name):
+        save_model(self, name)
+        if name == "last_model.zip" and self.num_timesteps == 20:
+            raise Stop
+
+    with monkeypatch.context() as patch, pytest.raises(Stop):
+        patch.setattr(NormalizedEvalCallback, "_save_model", stop_after_the_first_evaluation)
+        run.main([*argv, "--out", str(tmp_path / "stopped")])
+    cell = next((tmp_path / "stopped" / "cells").rglob("seed0"))
+    assert not (cell / common.RESULT_FILE).exists() and (cell / grid.CELL_SETTINGS_FILE).exists()
+    run.main([*argv, "--out", str(tmp_path / "stopped")])
+
+    def outcome(name: str) -> tuple[dict, th.Tensor]:
+        folder = next((tmp_path / name / "cells").rglob("seed0"))
+        model = RORL.load(folder / "last_model.zip")
+        params = th.cat([p.detach().flatten() for p in model.policy.parameters()])
+        return json.loads((folder / common.RESULT_FILE).read_text()), params
+
+    (alone, alone_params), (resumed, resumed_params) = outcome("alone"), outcome("stopped")
+    assert alone["resumed_from"] == 0 and resumed["resumed_from"] == 20
+    assert resumed["evaluations"] == alone["evaluations"] and len(alone["evaluations"]) == 2
+    assert th.equal(resumed_params, alone_params)
+
+    (cell / common.RESULT_FILE).unlink()  # stopped once more, then picked up by a run with other settings
+    with pytest.raises(ValueError, match="started with other settings .*eval_episodes"):
+        run.main([*argv, "--eval-episodes", "2", "--out", str(tmp_path / "stopped")])
+    (cell / grid.CELL_SETTINGS_FILE).unlink()  # a cell of an older run, which wrote no settings: it starts again
+    capsys.readouterr()
+    run.main([*argv, "--out", str(tmp_path / "stopped")])
+    assert "left no cell_settings.json, starting the cell again" in capsys.readouterr().out
+    assert json.loads((cell / common.RESULT_FILE).read_text())["resumed_from"] == 0
 
 
 def test_workers_and_oos(hopper_ids, tmp_path):
