@@ -27,6 +27,14 @@ def diagnose(path: str) -> None:
     data_normalised = extractor(th.as_tensor(data, dtype=th.float32))
     env = gym.make("Hopper-v5")
     print(path)
+    episodes = list(minari.load_dataset("bench100k/hopper/medium-v0").iterate_episodes())[:50]
+    data_obs = th.as_tensor(np.concatenate([e.observations[:-1] for e in episodes]), dtype=th.float32)
+    data_actions = th.as_tensor(np.concatenate([e.actions for e in episodes]), dtype=th.float32)
+    with th.no_grad():
+        q_data = model.critic(data_obs, data_actions)
+        q_data_pi = model.critic(data_obs, th.tanh(model.policy.actor.get_action_dist_params(data_obs)[0]))
+    print(f"std over members on 50 data episodes: Q(s, a) {q_data.std(dim=0).mean():.2f} (mean Q ", end="")
+    print(f"{q_data.min(dim=0).values.mean():.1f}), Q(s, pi(s)) {q_data_pi.std(dim=0).mean():.2f}")
     for seed in range(3):
         observation, _ = env.reset(seed=seed)
         states, rewards, done = [], [], False
@@ -44,7 +52,8 @@ def diagnose(path: str) -> None:
         obs = th.as_tensor(np.array(states), dtype=th.float32)
         with th.no_grad():
             mean, _, _ = model.policy.actor.get_action_dist_params(obs)
-            q = model.critic(obs, th.tanh(mean)).min(dim=0).values.double().numpy()
+            members = model.critic(obs, th.tanh(mean)).double()
+            q, spread = members.min(dim=0).values.numpy(), members.std(dim=0).numpy()
             nearest = th.cdist(extractor(obs), data_normalised).min(dim=1).values.double().numpy()
         steps = [0, len(rewards) // 4, len(rewards) // 2, len(rewards) - 1]
         print(f"episode {seed}: {len(rewards)} steps, terminated {terminated}")
@@ -52,6 +61,7 @@ def diagnose(path: str) -> None:
         print("  Q(s,pi(s))", q[steps].round(1).tolist())
         print("  actual G  ", returns[steps].round(1).tolist())
         print("  nearest data state (stds)", nearest[steps].round(2).tolist())
+        print("  std over members", spread[steps].round(2).tolist())
         print(f"  mean over the episode: Q {q.mean():.1f}, G {returns.mean():.1f}")
 
 
