@@ -105,12 +105,14 @@ def _eval_env(dataset: minari.MinariDataset, seed: int) -> DummyVecEnv:
 
 
 def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
-    """Whether ``folder`` holds a cell stopped after an evaluation, started with these settings, to go on from.
+    """Whether ``folder`` holds a cell stopped after an evaluation, started with these settings, to go on from:
+    stopped mid-way, or finished at a smaller budget (``--extend``).
 
     :param folder: The cell's folder.
-    :param started_with: What its ``cell_settings.json`` must hold: the cell and the run's settings but the free ones.
+    :param started_with: What its ``cell_settings.json`` must hold: the cell and the run's settings but the free ones
+        (its budget may be smaller).
     :return: True when its ``last_model.zip``, ``evaluations.npz`` and ``cell_settings.json`` are there.
-    :raises ValueError: When the stopped cell started with other settings.
+    :raises ValueError: When the stopped cell started with other settings, or a larger budget.
     """
     files = [folder / name for name in ("last_model.zip", "evaluations.npz", CELL_SETTINGS_FILE)]
     if not all(file.exists() for file in files):
@@ -118,6 +120,13 @@ def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
             print(f"{folder}: its stopped run left no {CELL_SETTINGS_FILE}, starting the cell again", flush=True)
         return False
     found = json.loads(files[2].read_text())
+    budget = started_with["settings"]["budget"]
+    if found["settings"]["budget"] > budget:
+        raise ValueError(
+            f"The stopped cell {folder} ran with --budget {found['settings']['budget']}, more than {budget}: use "
+            "another --out"
+        )
+    found["settings"]["budget"] = budget
     if found != started_with:
         changed = {key: (found.get(key), value) for key, value in started_with.items() if found.get(key) != value}
         raise ValueError(
@@ -182,12 +191,13 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         started_with = {"dataset": dataset_id, "config": config, "seed": seed, "settings": asdict(settings)}
         for key in FREE_SETTINGS:
             del started_with["settings"][key]
-        if stopped_cell(folder, started_with):
+        stopped = stopped_cell(folder, started_with)
+        with atomic_write(folder / CELL_SETTINGS_FILE, "w") as file:
+            file.write(json.dumps(started_with, indent=1))
+        if stopped:
             model = algo.load(folder / "last_model.zip", dataset=dataset)
             resumed_from = model.num_timesteps
         else:
-            with atomic_write(folder / CELL_SETTINGS_FILE, "w") as file:
-                file.write(json.dumps(started_with, indent=1))
             model = algo(
                 "MlpPolicy",
                 dataset=dataset,
@@ -275,6 +285,7 @@ def run_grid(
     settings: Settings,
     workers: int = 1,
     ray_address: str | None = None,
+    extend: bool = False,
 ) -> list[tuple[str, str, int]]:
     """
     Run the cells not finished yet and write each result as it comes.
@@ -283,11 +294,25 @@ def run_grid(
     :param settings: Run settings.
     :param workers: Number of local processes (1: in this process); ignored with ``ray_address``.
     :param ray_address: Address of a Ray cluster (``"local"``: start one here), or None.
+    :param extend: Take the cells finished at a smaller budget on to ``settings.budget``, from their last model
+        (the result of the smaller budget stays until the larger one replaces it).
     :return: The cells that ran (the others were finished already).
     """
-    load_results(settings, cells)
-    todo = [cell for cell in cells if not (cell_dir(settings, *cell) / RESULT_FILE).exists()]
-    print(f"{len(cells) - len(todo)} of {len(cells)} cells finished already, {len(todo)} to run", flush=True)
+    shorter = [
+        (result["dataset"], result["config"], result["seed"])
+        for result in load_results(settings, cells, extend)
+        if result["settings"]["budget"] < settings.budget
+    ]
+    for cell in shorter:
+        if config_algorithm(cell[1], cell[0]) is None or not (cell_dir(settings, *cell) / CELL_SETTINGS_FILE).exists():
+            raise ValueError(
+                f"Cell {' '.join(map(str, cell))} of {settings.out_dir} cannot go on to --budget {settings.budget}: "
+                f"it is not an SB3 configuration, or was run before cells kept a {CELL_SETTINGS_FILE}; use another "
+                "--out"
+            )
+    todo = [cell for cell in cells if cell in shorter or not (cell_dir(settings, *cell) / RESULT_FILE).exists()]
+    going_on = f" ({len(shorter)} of them going on to {settings.budget} steps)" if shorter else ""
+    print(f"{len(cells) - len(todo)} of {len(cells)} cells finished already, {len(todo)} to run{going_on}", flush=True)
 
     def done(result: dict[str, Any]) -> None:
         last = result["evaluations"][-1]["normalized_score"] if result["evaluations"] else float("nan")
@@ -328,12 +353,15 @@ def run_grid(
     return todo
 
 
-def load_results(settings: Settings, cells: Iterable[tuple[str, str, int]]) -> list[dict[str, Any]]:
+def load_results(
+    settings: Settings, cells: Iterable[tuple[str, str, int]], extend: bool = False
+) -> list[dict[str, Any]]:
     """
     The results of the finished cells among ``cells``, checked to have been run with ``settings``.
 
     :param settings: Run settings.
     :param cells: ``(dataset_id, config, seed)`` of the grid.
+    :param extend: Also accept cells finished at a smaller budget (see :func:`run_grid`).
     :return: Their results, in grid order.
     """
     paths = [cell_dir(settings, *cell) / RESULT_FILE for cell in cells]
@@ -343,10 +371,14 @@ def load_results(settings: Settings, cells: Iterable[tuple[str, str, int]]) -> l
     defaults = {item.name: item.default for item in fields(Settings)}
     for result in results:
         found = {key: result["settings"].get(key, defaults[key]) for key in expected}
+        if extend and found["budget"] < settings.budget:
+            found["budget"] = settings.budget
         if found != expected:
             changed = {key: (found[key], value) for key, value in expected.items() if found[key] != value}
+            smaller = set(changed) == {"budget"} and found["budget"] < settings.budget
             raise ValueError(
                 f"Cell {result['dataset']} {result['config']} seed {result['seed']} of {settings.out_dir} was run "
-                f"with other settings (found, now): {changed}; use another --out."
+                f"with other settings (found, now): {changed}; use another --out"
+                + (", or --extend to take it on to the new budget." if smaller else ".")
             )
     return results

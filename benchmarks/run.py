@@ -19,11 +19,12 @@ A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>
 it ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
 it stopped, and a cell of an SB3 configuration stopped mid-way goes on from its last evaluation's model, ending as it
 would have if never stopped (``cell_settings.json`` holds the settings it started with; other ones are refused).
-Each evaluation's episodes are seeded by its step. Cells run in ``--workers`` spawned processes (``--threads``
-torch threads each, 1 by default), or as tasks of a Ray cluster with ``--ray ADDRESS`` (``local`` starts one here;
-the ``ray`` extra): its nodes need the repository and the datasets at the same paths. At the end, from every cell
-of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``, ``results.md`` (tables, with the command and the
-machine) and PNG plots (the ``plots`` extra).
+Each evaluation's episodes are seeded by its step. ``--extend`` takes cells finished at a smaller ``--budget`` on to
+the new one the same way, as if the run had had the larger budget from the start. Cells run in ``--workers``
+spawned processes (``--threads`` torch threads each, 1 by default), or as tasks of a Ray cluster with ``--ray
+ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at the same
+paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``, ``results.md``
+(tables, with the command and the machine) and PNG plots (the ``plots`` extra).
 """
 
 from __future__ import annotations
@@ -69,6 +70,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=1, help="PyTorch threads of each cell")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the cells on a Ray cluster ('local': start one)")
     parser.add_argument("--report-only", action="store_true", help="only write the outputs of the finished cells")
+    parser.add_argument(
+        "--extend",
+        action="store_true",
+        help="take cells finished at a smaller --budget on to this one, from their last model (SB3 configurations)",
+    )
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "run"))
     args = parser.parse_args(argv)
     preset = make_preset(args.preset, args.namespace, args.size) if args.preset else None
@@ -114,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     )
     cells = [(dataset, config, seed) for dataset in args.datasets for config in args.configs for seed in args.seeds]
     if not args.report_only:
-        run_grid(cells, settings, args.workers, args.ray)
+        run_grid(cells, settings, args.workers, args.ray, args.extend)
     command = "python -m benchmarks.run " + shlex.join(sys.argv[1:] if argv is None else argv)
     text = write_report(load_results(settings, cells), settings, Path(args.out), command, len(cells))
     print(text)

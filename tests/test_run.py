@@ -112,6 +112,33 @@ def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkey
     assert json.loads((cell / common.RESULT_FILE).read_text())["resumed_from"] == 0
 
 
+def test_extend_takes_finished_cells_on_to_a_larger_budget(hopper_ids, tmp_path, capsys):
+    argv = ["--datasets", hopper_ids[0], "--configs", "rorl-k2", "--seeds", "0", "--workers", "1", *TINY]
+    run.main([*argv, "--out", str(tmp_path / "short")])
+    longer = [*argv, "--budget", "60", "--out", str(tmp_path / "short")]
+    with pytest.raises(ValueError, match="budget.*or --extend to take it on to the new budget"):
+        run.main(longer)
+    capsys.readouterr()
+    run.main([*longer, "--extend"])
+    assert "0 of 1 cells finished already, 1 to run (1 of them going on to 60 steps)" in capsys.readouterr().out
+    run.main([*argv, "--budget", "60", "--out", str(tmp_path / "long")])  # the larger budget from the start
+
+    def outcome(name: str) -> tuple[dict, th.Tensor]:
+        folder = next((tmp_path / name / "cells").rglob("seed0"))
+        params = th.cat([p.detach().flatten() for p in RORL.load(folder / "last_model.zip").policy.parameters()])
+        return json.loads((folder / common.RESULT_FILE).read_text()), params
+
+    (extended, extended_params), (long, long_params) = outcome("short"), outcome("long")
+    assert extended["resumed_from"] == 40 and extended["settings"]["budget"] == 60
+    assert extended["evaluations"] == long["evaluations"] and len(long["evaluations"]) == 3
+    assert th.equal(extended_params, long_params)
+    with pytest.raises(ValueError, match="was run with other settings"):  # no shrinking
+        run.main([*argv, "--extend", "--out", str(tmp_path / "short")])
+    (next((tmp_path / "long" / "cells").rglob("seed0")) / grid.CELL_SETTINGS_FILE).unlink()  # an older cell
+    with pytest.raises(ValueError, match="cannot go on to --budget 80: .*cell_settings.json"):
+        run.main([*argv, "--budget", "80", "--extend", "--out", str(tmp_path / "long")])
+
+
 def test_workers_and_oos(hopper_ids, tmp_path):
     out = tmp_path / "out"
     argv = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "1", "--workers", "2", "--oos"]
