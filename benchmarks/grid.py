@@ -104,6 +104,11 @@ def _eval_env(dataset: minari.MinariDataset, seed: int) -> DummyVecEnv:
     return env
 
 
+def fixed_settings(settings: Settings) -> dict[str, Any]:
+    """The settings every invocation of a grid must share: all but :data:`FREE_SETTINGS`."""
+    return {key: value for key, value in asdict(settings).items() if key not in FREE_SETTINGS}
+
+
 def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
     """Whether ``folder`` holds a cell stopped after an evaluation, started with these settings, to go on from:
     stopped mid-way, or finished at a smaller budget (``--extend``).
@@ -188,9 +193,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             kwargs["n_critics"] = settings.n_critics
         if algo is DASP:
             kwargs["dasp_pretrain_steps"] = settings.pretrain_steps
-        started_with = {"dataset": dataset_id, "config": config, "seed": seed, "settings": asdict(settings)}
-        for key in FREE_SETTINGS:
-            del started_with["settings"][key]
+        started_with = {"dataset": dataset_id, "config": config, "seed": seed, "settings": fixed_settings(settings)}
         stopped = stopped_cell(folder, started_with)
         with atomic_write(folder / CELL_SETTINGS_FILE, "w") as file:
             file.write(json.dumps(started_with, indent=1))
@@ -366,7 +369,7 @@ def load_results(
     """
     paths = [cell_dir(settings, *cell) / RESULT_FILE for cell in cells]
     results = [json.loads(path.read_text()) for path in paths if path.exists()]
-    expected = {key: value for key, value in asdict(settings).items() if key not in FREE_SETTINGS}
+    expected = fixed_settings(settings)
     # a setting added after a cell ran had its default then
     defaults = {item.name: item.default for item in fields(Settings)}
     for result in results:

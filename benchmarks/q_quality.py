@@ -191,6 +191,7 @@ def main(argv: list[str] | None = None) -> str:
 
     data: dict[tuple[str, float], tuple[np.ndarray, ...]] = {}
     rows: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
+    envs: dict[str, gym.Env] = {}  # the environment of each dataset, for --episodes
     for grid, folder, result in cells:
         model = load_cell_model(folder, result["config"])
         key = (result["dataset"], model.gamma)
@@ -202,8 +203,9 @@ def main(argv: list[str] | None = None) -> str:
             data[key] = observations[pick], actions[pick], returns[pick]
         fit = critic_fit(model, *data[key])
         if args.episodes:
-            env = gym.make(resolve_dataset(result["dataset"], download=False).env_spec)
-            own = critic_fit(model, *own_episodes(model, env, args.episodes, args.seed))
+            if result["dataset"] not in envs:
+                envs[result["dataset"]] = gym.make(resolve_dataset(result["dataset"], download=False).env_spec)
+            own = critic_fit(model, *own_episodes(model, envs[result["dataset"]], args.episodes, args.seed))
             fit.update({f"{name}_own": value for name, value in own.items() if name != "corr"})
         fit["score"] = result["evaluations"][-1]["normalized_score"]
         fit["steps"] = model.num_timesteps
