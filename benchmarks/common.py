@@ -1,9 +1,9 @@
 """What the benchmark scripts share: configuration names, finished grid cells, report helpers, the machine line.
 
-A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is
-``sacn``, ``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>``, ``-res``,
-``-norm`` and ``-ainit`` in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished cell of a grid is a folder
-``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`.
+A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is ``sacn``,
+``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>``, ``-res``,
+``-authors``, ``-norm`` and ``-ainit`` in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished cell of a
+grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from sb3_dasp.presets import PRESET_NAMES, preset
 #: A configuration name of an SB3 algorithm (see the module docstring).
 CONFIG_PATTERN = re.compile(
     rf"(?P<algo>{'|'.join(ALGORITHMS)})(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
-    r"(?P<norm>-norm)?(?P<init>-ainit)?"
+    r"(?P<authors>-authors)?(?P<norm>-norm)?(?P<init>-ainit)?"
 )
 
 #: Name of the file that marks a finished cell.
@@ -68,14 +68,18 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
     if match is None:
         raise ValueError(
             f"Unknown configuration {config!r}: sacn, edac, rorl[-oos] or dasp[-oos] with optional -a<alpha> "
-            "(dasp), -k<K> (rorl, dasp), -res (dasp), -norm (sacn, edac) and -ainit suffixes, or td3bc"
+            "(dasp), -k<K> (rorl, dasp), -res or -authors (dasp), -norm (sacn, edac) and -ainit suffixes, or td3bc"
         )
     algo = match["algo"]
     uses_preset = algo in ("rorl", "dasp")
     if not uses_preset and (match["oos"] or match["k"]):
         raise ValueError(f"Configuration {config!r}: -oos and -k<K> need rorl or dasp")
-    if algo != "dasp" and (match["alpha"] or match["res"]):
-        raise ValueError(f"Configuration {config!r}: -a<alpha> and -res need dasp")
+    if algo != "dasp" and (match["alpha"] or match["res"] or match["authors"]):
+        raise ValueError(f"Configuration {config!r}: -a<alpha>, -res and -authors need dasp")
+    if match["res"] and match["authors"]:
+        raise ValueError(
+            f"Configuration {config!r}: -res is a forward model of the paper's DASP model, not the authors'"
+        )
     if uses_preset and match["norm"]:
         raise ValueError(f"Configuration {config!r}: the presets of rorl and dasp normalise states already")
     kwargs: dict[str, Any] = preset(preset_name(dataset_id, bool(match["oos"])), algo) if uses_preset else {}
@@ -85,7 +89,9 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
         kwargs["num_samples"] = int(match["k"])
     if match["norm"]:
         kwargs["normalize_observations"] = True
-    policy_kwargs = {"dasp_forward_model": "residual"} if match["res"] else {}
+    policy_kwargs: dict[str, Any] = {"dasp_forward_model": "residual"} if match["res"] else {}
+    if match["authors"]:
+        policy_kwargs["dasp_model"] = "authors"
     if match["init"]:
         policy_kwargs["weight_init"] = "authors"
     if policy_kwargs:

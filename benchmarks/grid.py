@@ -7,8 +7,8 @@ models and ``evaluations.npz`` beside it; a cell with that file is skipped, so a
 (:func:`run_grid`). A cell of an SB3 configuration stopped mid-way (the machine went, the session ended) goes on
 from its last evaluation's ``last_model.zip``, and ends with the parameters and evaluations it would have had if
 never stopped (on the same machine); ``cell_settings.json`` beside it holds the settings it started with, and
-another run's settings are refused. The cells run in this process, in spawned worker processes or as tasks of a Ray
-cluster.
+another run's settings are refused, as is a stopped cell without that file (its models are kept). The cells run in
+this process, in spawned worker processes or as tasks of a Ray cluster.
 """
 
 from __future__ import annotations
@@ -58,7 +58,8 @@ class Settings:
     :param eval_freq: Gradient steps between evaluations (divides ``budget``).
     :param eval_episodes: Episodes per evaluation.
     :param n_critics: Critics of every SB3 algorithm (None: the configuration's own, 10 or the preset's).
-    :param pretrain_steps: DASP model pretraining steps (not counted in ``budget``).
+    :param pretrain_steps: Pretraining steps of the paper's DASP model (not counted in ``budget``); the authors'
+        model (``-authors``) is trained jointly from the first step, as in their code.
     :param batch_size: Minibatch size of every algorithm.
     :param precision: ``precision`` of DASP and SAC-N.
     :param oos: Evaluate the final model on OOS-MuJoCo (three levels, both modes).
@@ -109,6 +110,23 @@ def fixed_settings(settings: Settings) -> dict[str, Any]:
     return {key: value for key, value in asdict(settings).items() if key not in FREE_SETTINGS}
 
 
+def differences(found: dict[str, Any], now: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """The entries of two settings dicts that differ, those of nested dicts by their own keys (``settings.budget``).
+
+    :param found: The settings a cell was run with.
+    :param now: The settings of this run.
+    :return: ``{key: (found value, value now)}``, None for a key one side lacks.
+    """
+    changed: dict[str, tuple[Any, Any]] = {}
+    for key in sorted(found.keys() | now.keys()):
+        old, new = found.get(key), now.get(key)
+        if isinstance(old, dict) and isinstance(new, dict):
+            changed.update({f"{key}.{inner}": pair for inner, pair in differences(old, new).items()})
+        elif old != new:
+            changed[key] = (old, new)
+    return changed
+
+
 def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
     """Whether ``folder`` holds a cell stopped after an evaluation, started with these settings, to go on from:
     stopped mid-way, or finished at a smaller budget (``--extend``).
@@ -116,14 +134,19 @@ def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
     :param folder: The cell's folder.
     :param started_with: What its ``cell_settings.json`` must hold: the cell and the run's settings but the free ones
         (its budget may be smaller).
-    :return: True when its ``last_model.zip``, ``evaluations.npz`` and ``cell_settings.json`` are there.
-    :raises ValueError: When the stopped cell started with other settings, or a larger budget.
+    :return: True when its ``last_model.zip``, ``evaluations.npz`` and ``cell_settings.json`` are there, False
+        when it holds no model (a new cell).
+    :raises ValueError: When the stopped cell started with other settings, or a larger budget, or left a model but
+        no ``cell_settings.json`` (older code), so that its settings cannot be checked.
     """
     files = [folder / name for name in ("last_model.zip", "evaluations.npz", CELL_SETTINGS_FILE)]
-    if not all(file.exists() for file in files):
-        if files[0].exists():
-            print(f"{folder}: its stopped run left no {CELL_SETTINGS_FILE}, starting the cell again", flush=True)
+    if not files[0].exists():
         return False
+    if not all(file.exists() for file in files):
+        raise ValueError(
+            f"The stopped cell {folder} left a model but no {' or '.join(f.name for f in files if not f.exists())}, "
+            "so its settings cannot be checked: remove the folder to start the cell again, or use another --out"
+        )
     found = json.loads(files[2].read_text())
     budget = started_with["settings"]["budget"]
     if found["settings"]["budget"] > budget:
@@ -132,8 +155,8 @@ def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
             "another --out"
         )
     found["settings"]["budget"] = budget
-    if found != started_with:
-        changed = {key: (found.get(key), value) for key, value in started_with.items() if found.get(key) != value}
+    changed = differences(found, started_with)
+    if changed:
         raise ValueError(
             f"The stopped cell {folder} started with other settings (found, now): {changed}; use another --out, "
             "or remove the folder to start it again"
@@ -191,8 +214,8 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         algo, kwargs = algorithm
         if settings.n_critics is not None:
             kwargs["n_critics"] = settings.n_critics
-        if algo is DASP:
-            kwargs["dasp_pretrain_steps"] = settings.pretrain_steps
+        if algo is DASP and kwargs.get("policy_kwargs", {}).get("dasp_model", "paper") == "paper":
+            kwargs["dasp_pretrain_steps"] = settings.pretrain_steps  # the authors' model trains jointly, unpretrained
         started_with = {"dataset": dataset_id, "config": config, "seed": seed, "settings": fixed_settings(settings)}
         stopped = stopped_cell(folder, started_with)
         with atomic_write(folder / CELL_SETTINGS_FILE, "w") as file:
@@ -376,8 +399,8 @@ def load_results(
         found = {key: result["settings"].get(key, defaults[key]) for key in expected}
         if extend and found["budget"] < settings.budget:
             found["budget"] = settings.budget
-        if found != expected:
-            changed = {key: (found[key], value) for key, value in expected.items() if found[key] != value}
+        changed = differences(found, expected)
+        if changed:
             smaller = set(changed) == {"budget"} and found["budget"] < settings.budget
             raise ValueError(
                 f"Cell {result['dataset']} {result['config']} seed {result['seed']} of {settings.out_dir} was run "

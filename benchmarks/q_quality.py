@@ -142,7 +142,8 @@ def critic_fit(
 ) -> dict[str, float]:
     """Min-over-critics Q of the transitions against their returns-to-go.
 
-    :return: mean Q, mean G, mean bias ``Q - G`` and the Pearson correlation of Q and G
+    :return: mean Q, mean G, mean bias ``Q - G`` and the Pearson correlation of Q and G (NaN where either is
+        constant, as over a one-step episode)
     """
     model.policy.set_training_mode(False)
     with th.no_grad():
@@ -153,7 +154,7 @@ def critic_fit(
         "q": float(q.mean()),
         "return": float(returns.mean()),
         "bias": float((q - returns).mean()),
-        "corr": float(np.corrcoef(q, returns)[0, 1]),
+        "corr": float(np.corrcoef(q, returns)[0, 1]) if min(q.std(), returns.std()) > 0 else math.nan,
     }
 
 
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> str:
             if result["dataset"] not in envs:
                 envs[result["dataset"]] = gym.make(resolve_dataset(result["dataset"], download=False).env_spec)
             own = critic_fit(model, *own_episodes(model, envs[result["dataset"]], args.episodes, args.seed))
-            fit.update({f"{name}_own": value for name, value in own.items() if name != "corr"})
+            fit.update({f"{name}_own": value for name, value in own.items()})
         fit["score"] = result["evaluations"][-1]["normalized_score"]
         fit["steps"] = model.num_timesteps
         rows[str(grid), model.precision, result["config"]].append(fit)
@@ -218,14 +219,15 @@ def main(argv: list[str] | None = None) -> str:
         f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
         "",
         "| Grid | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
-        "| Corr(Q, G) |" + (" Q on own episodes | their return | Bias |" if args.episodes else ""),
-        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if args.episodes else ""),
+        "| Corr(Q, G) |" + (" Q on own episodes | their return | Bias | Corr |" if args.episodes else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if args.episodes else ""),
     ]
     if args.episodes:
         lines[4:4] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
     for (grid, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
         own = "".join(f" {mean_std(column[name])} |" for name in ("q_own", "return_own", "bias_own") if name in column)
+        own += f" {mean_std(column['corr_own'], digits=2)} |" if "corr_own" in column else ""
         lines.append(
             f"| {grid} | {precision} | {config} | {len(fits)} | {'/'.join(str(int(n)) for n in column['steps'])} | "
             f"{mean_std(column['score'])} | "

@@ -7,24 +7,26 @@ Configurations: ``sacn``, ``edac``, ``rorl`` and ``dasp`` (the package's algorit
 preset of the dataset, ``sb3_dasp.presets``, picked from the dataset id's environment and level), ``rorl-oos`` and
 ``dasp-oos`` (the perturbed-benchmark presets), then optional suffixes in this order: ``-a<alpha>`` (DASP's actor
 weight ``dasp_alpha``), ``-k<K>`` (``num_samples``, the perturbations per state), ``-res`` (the DASP model's
-residual forward model), ``-norm`` (SAC-N and EDAC on normalised states, as RORL's presets and its SAC-10 and EDAC
-commands), ``-ainit`` (the authors' initialisation, ``weight_init="authors"``): ``dasp-a10-k4-res-ainit``; and
-``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). A dataset whose level has no preset (the expert/random mixes,
-the medium subsets) takes its environment's medium preset. Every model is scored the same way: SB3's
-``evaluate_policy`` on the dataset's environment, normalised with the dataset's reference scores, every
-``--eval-freq`` gradient steps; the table reports the last evaluation, the best one (picked online, which an offline
-method may not do) only in its own column. ``--oos`` also evaluates the final model on OOS-MuJoCo, both modes.
+residual forward model), ``-authors`` (the DASP model of the authors' code, ``dasp_model="authors"``, trained
+jointly from the first step: ``--pretrain-steps`` is the paper's model's), ``-norm`` (SAC-N and EDAC on normalised
+states, as RORL's presets and its SAC-10 and EDAC commands), ``-ainit`` (the authors' initialisation,
+``weight_init="authors"``): ``dasp-a10-k4-res-ainit``; and ``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). A
+dataset whose level has no preset (the expert/random mixes, the medium subsets) takes its environment's medium
+preset. Every model is scored the same way: SB3's ``evaluate_policy`` on the dataset's environment, normalised with
+the dataset's reference scores, every ``--eval-freq`` gradient steps; the table reports the last evaluation, the
+best one (picked online, which an offline method may not do) only in its own column. ``--oos`` also evaluates the
+final model on OOS-MuJoCo, both modes.
 
-A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` atomically when
-it ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
-it stopped, and a cell of an SB3 configuration stopped mid-way goes on from its last evaluation's model, ending as it
-would have if never stopped (``cell_settings.json`` holds the settings it started with; other ones are refused).
-Each evaluation's episodes are seeded by its step. ``--extend`` takes cells finished at a smaller ``--budget`` on to
-the new one the same way, as if the run had had the larger budget from the start. Cells run in ``--workers``
-spawned processes (``--threads`` torch threads each, 1 by default), or as tasks of a Ray cluster with ``--ray
-ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at the same
-paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``, ``results.md``
-(tables, with the command and the machine) and PNG plots (the ``plots`` extra).
+A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` atomically when it
+ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
+it stopped, and a cell of an SB3 configuration stopped mid-way goes on from its last evaluation's model, ending as
+it would have if never stopped (``cell_settings.json`` holds the settings it started with; other ones, or none, are
+refused). Each evaluation's episodes are seeded by its step. ``--extend`` takes cells finished at a smaller
+``--budget`` on to the new one the same way, as if the run had had the larger budget from the start. Cells run in
+``--workers`` spawned processes (``--threads`` torch threads each, 1 by default), or as tasks of a Ray cluster with
+``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at
+the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``,
+``results.md`` (tables, with the command and the machine) and PNG plots (the ``plots`` extra).
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--eval-freq", type=int, default=1_000, help="gradient steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--n-critics", type=int, help="critics of every SB3 configuration (default: their own)")
-    parser.add_argument("--pretrain-steps", type=int, default=100_000, help="DASP model pretraining steps")
+    parser.add_argument("--pretrain-steps", type=int, default=100_000, help="paper's DASP model's pretraining")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
     parser.add_argument("--oos", action="store_true", help="evaluate the final models on OOS-MuJoCo")

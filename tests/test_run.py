@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -70,11 +71,21 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
         run.main([*argv, "--budget", "20"])
 
 
+def test_the_authors_dasp_model_is_trained_jointly_in_a_grid(hopper_ids, tmp_path):
+    argv = ["--datasets", hopper_ids[0], "--configs", "dasp-k2-authors", "dasp-k2", "--seeds", "0", "--workers", "1"]
+    run.main([*argv, *TINY, "--out", str(tmp_path)])
+    folders = {config: next((tmp_path / "cells").rglob(f"{config}/seed0")) for config in ("dasp-k2-authors", "dasp-k2")}
+    kwargs = {name: json.loads((f / common.RESULT_FILE).read_text())["config_kwargs"] for name, f in folders.items()}
+    assert "dasp_pretrain_steps" not in kwargs["dasp-k2-authors"] and kwargs["dasp-k2"]["dasp_pretrain_steps"] == 5
+    model = DASP.load(folders["dasp-k2-authors"] / "last_model.zip")
+    assert model.policy.dasp_model_kind == "authors" and model.pretrain_steps == 0
+
+
 class Stop(Exception):
     """The machine going away in the middle of a cell."""
 
 
-def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkeypatch, capsys):
+def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkeypatch):
     argv = ["--datasets", hopper_ids[0], "--configs", "rorl-k2", "--seeds", "0", "--workers", "1", *TINY]
     run.main([*argv, "--out", str(tmp_path / "alone")])
     save_model = NormalizedEvalCallback._save_model
@@ -103,12 +114,15 @@ def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkey
     assert th.equal(resumed_params, alone_params)
 
     (cell / common.RESULT_FILE).unlink()  # stopped once more, then picked up by a run with other settings
-    with pytest.raises(ValueError, match="started with other settings .*eval_episodes"):
+    # the message names only what differs
+    with pytest.raises(ValueError, match=r"other settings \(found, now\): \{'settings.eval_episodes': \(1, 2\)\};"):
         run.main([*argv, "--eval-episodes", "2", "--out", str(tmp_path / "stopped")])
-    (cell / grid.CELL_SETTINGS_FILE).unlink()  # a cell of an older run, which wrote no settings: it starts again
-    capsys.readouterr()
+    (cell / grid.CELL_SETTINGS_FILE).unlink()  # a cell of an older run, which wrote no settings: refused, kept
+    with pytest.raises(ValueError, match="left a model but no cell_settings.json, so its settings cannot be checked"):
+        run.main([*argv, "--out", str(tmp_path / "stopped")])
+    assert (cell / "last_model.zip").exists() and (cell / "evaluations.npz").exists()
+    shutil.rmtree(cell)  # as the message says: the cell starts again
     run.main([*argv, "--out", str(tmp_path / "stopped")])
-    assert "left no cell_settings.json, starting the cell again" in capsys.readouterr().out
     assert json.loads((cell / common.RESULT_FILE).read_text())["resumed_from"] == 0
 
 
@@ -177,7 +191,7 @@ def test_workers_and_oos(hopper_ids, tmp_path):
         q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
     text = q_quality.main([str(out), "--states", "50", "--episodes", "1", "--out", str(tmp_path / "own.md")])
     row = next(line for line in text.splitlines() if line.startswith(f"| {out} |"))
-    assert "| Q on own episodes | their return | Bias |" in text and row.count("|") == 14
+    assert "| Q on own episodes | their return | Bias | Corr |" in text and row.count("|") == 15
     with pytest.raises(SystemExit):
         q_quality.main([str(out), "--episodes", "-1", "--out", str(tmp_path / "bad.md")])
 
@@ -245,6 +259,7 @@ def test_config_algorithm():
     algo, kwargs = common.config_algorithm("dasp-res-ainit", medium)
     assert kwargs["policy_kwargs"] == {"dasp_forward_model": "residual", "weight_init": "authors"}
     assert common.config_algorithm("rorl-ainit", medium)[1]["policy_kwargs"] == {"weight_init": "authors"}
+    assert common.config_algorithm("dasp-k2-authors", medium)[1]["policy_kwargs"] == {"dasp_model": "authors"}
     assert common.config_algorithm("sacn-norm-ainit", medium) == (
         SACN,
         {"normalize_observations": True, "policy_kwargs": {"weight_init": "authors"}},
@@ -254,7 +269,8 @@ def test_config_algorithm():
     assert common.config_algorithm("td3bc", medium) is None
     for config, match in (("cql", "Unknown"), ("dasp-res-a10", "Unknown"), ("sacn-k4", "need rorl"),
                           ("rorl-a3", "need dasp"), ("edac-res", "need dasp"), ("rorl-norm", "already"),
-                          ("sacn-ainit-norm", "Unknown")):  # fmt: skip
+                          ("sacn-ainit-norm", "Unknown"), ("rorl-authors", "need dasp"),
+                          ("dasp-res-authors", "not the authors'")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             common.config_algorithm(config, medium)
     with pytest.raises(ValueError, match="No preset for dataset 'local/ant/medium-v0'"):
@@ -312,3 +328,10 @@ def test_load_speed(hopper_ids, tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["load_speed", "--synthetic", "10", "--episode-length", "20"])
     with pytest.raises(SystemExit):
         load_speed.main()
+
+
+def test_differences_names_the_nested_keys_that_differ():
+    found = {"config": "rorl-k2", "settings": {"budget": 40, "eval_episodes": 1}}
+    now = {"config": "rorl-k2", "settings": {"budget": 40, "eval_episodes": 2}, "seed": 0}
+    assert grid.differences(found, now) == {"seed": (None, 0), "settings.eval_episodes": (1, 2)}
+    assert grid.differences(now, now) == {}
