@@ -144,10 +144,12 @@ def refuse_overwrite(*paths: Path, overwrite: bool = False) -> None:
         raise SystemExit(f"Refusing to overwrite {', '.join(existing)}: pass --overwrite, or write elsewhere")
 
 
-def machine_description() -> str:
+def machine_description(device: str = "cpu") -> str:
     """
-    One line on the machine: CPU, cores (and those this process may use), AMX, load, Python and torch.
+    One line on the machine: CPU, cores (and those this process may use), AMX, load, Python and torch, and the GPU
+    when the work ran on one.
 
+    :param device: The device the work ran on (``"cpu"`` or ``"cuda"``).
     :return: The line.
     """
     cpu = platform.processor() or platform.machine()
@@ -160,5 +162,5 @@ def machine_description() -> str:
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
         f"{cpu}, {os.cpu_count()} cores ({usable} usable, load {load}), Python {platform.python_version()}, "
-        f"torch {th.__version__}, no GPU used"
+        f"torch {th.__version__}, " + (f"GPU {th.cuda.get_device_name()}" if device == "cuda" else "no GPU used")
     )

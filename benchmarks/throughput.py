@@ -41,6 +41,11 @@ step time. The peak it is compared with is measured in the same run, with the sa
 and SB3 with the fp32 peak), taken before and after the timing rounds. The issue's goal, at least 50% of that peak
 for RORL and DASP at K = 20, is printed for each such row.
 
+Devices and compilation: ``--device cuda`` runs every row, the peak included, on the GPU (each timing waits for
+the GPU's work), and ``--compile MODE`` wraps each model's critics, target critics and actor trunk in
+``torch.compile(mode=MODE)`` before the warm-up (``reduce-overhead`` replays CUDA graphs on a GPU); SB3's SAC stays
+eager. Every row also prints the hours that the authors' 3M gradient steps would take at its rate.
+
 ``--profile N`` profiles N more full steps of each row and splits their self CPU time by operator group;
 ``--nonfinite-check`` times the models' ``check_finite()`` (``learn()``'s NaN guard). Results are printed and
 appended to ``--out`` (JSON lines: a header with the machine and the peaks, then one line per row).
@@ -51,6 +56,7 @@ defaults (10 steps, 3 rounds) are sized for the slow K = 20 rows; the fast rows 
     python -m benchmarks.throughput --steps 10 --repeats 3 --threads 2
     python -m benchmarks.throughput --configs sacn edac --steps 100 --repeats 3 --threads 2
     python -m benchmarks.throughput --configs rorl dasp --precisions bf16 --num-samples 2 5 10 20
+    python -m benchmarks.throughput --device cuda --compile reduce-overhead --configs rorl dasp --precisions bf16
 """
 
 from __future__ import annotations
@@ -92,6 +98,10 @@ PERTURBED_CONFIGS = ("rorl", "dasp", "dasp-res")
 PRESET = "hopper-medium"
 #: The issue's goal: this fraction of the matmul peak, for these configurations, at this K.
 GOAL_FRACTION, GOAL_CONFIGS, GOAL_K = 0.5, PERTURBED_CONFIGS, 20
+#: The authors' number of gradient steps per run, for the projected hours of each row.
+AUTHORS_STEPS = 3_000_000
+#: ``--compile`` modes (``torch.compile``'s), ``none`` for eager.
+COMPILE_MODES = ("none", "default", "reduce-overhead", "max-autotune")
 #: The reference row's name.
 SB3 = "sb3_sac"
 #: The name of what is left of a step when every term is switched off.
@@ -164,8 +174,19 @@ def count_flops(fn: Callable[[], object]) -> int:
     return int(counter.get_total_flops())
 
 
-def bmm_peak(n: int, rows: int, width: int, dtype: th.dtype, repeats: int, min_seconds: float = 0.05) -> float:
-    """The best rate of ``torch.bmm`` of [n, rows, width] x [n, width, width] in ``dtype`` on the CPU.
+def synchronize(device: str) -> None:
+    """Wait for the device's queued work (a no-op on the CPU), so that a timing covers it.
+
+    :param device: ``"cpu"`` or ``"cuda"``
+    """
+    if device == "cuda":
+        th.cuda.synchronize()
+
+
+def bmm_peak(
+    n: int, rows: int, width: int, dtype: th.dtype, repeats: int, min_seconds: float = 0.05, device: str = "cpu"
+) -> float:
+    """The best rate of ``torch.bmm`` of [n, rows, width] x [n, width, width] in ``dtype`` on ``device``.
 
     Each of the ``repeats`` timings runs enough calls to last about ``min_seconds``; the fastest call rate wins.
 
@@ -175,19 +196,24 @@ def bmm_peak(n: int, rows: int, width: int, dtype: th.dtype, repeats: int, min_s
     :param dtype: ``th.bfloat16`` or ``th.float32``
     :param repeats: timings
     :param min_seconds: least duration of one timing
+    :param device: ``"cpu"`` or ``"cuda"``
     :return: GFLOP/s
     """
-    left, right = th.randn(n, rows, width).to(dtype), th.randn(n, width, width).to(dtype)
+    left = th.randn(n, rows, width, device=device).to(dtype)
+    right = th.randn(n, width, width, device=device).to(dtype)
     out = th.bmm(left, right)
     th.bmm(left, right, out=out)
+    synchronize(device)
     start = time.perf_counter()
     th.bmm(left, right, out=out)
+    synchronize(device)
     calls = max(1, math.ceil(min_seconds / max(time.perf_counter() - start, 1e-9)))
     best = math.inf
     for _ in range(repeats):
         start = time.perf_counter()
         for _ in range(calls):
             th.bmm(left, right, out=out)
+        synchronize(device)
         best = min(best, (time.perf_counter() - start) / calls)
     return 2 * n * rows * width * width / best / 1e9
 
@@ -285,15 +311,18 @@ class Bench:
             yield weights_off(self.model, [attr for _, attr in self.terms[:i]])
 
 
-def time_steps(train: Callable[[int], None], steps: int) -> float:
-    """Milliseconds per gradient step of ``train(steps)``.
+def time_steps(train: Callable[[int], None], steps: int, device: str = "cpu") -> float:
+    """Milliseconds per gradient step of ``train(steps)``, the device's queued work included.
 
     :param train: runs that many gradient steps
     :param steps: gradient steps
+    :param device: ``"cpu"`` or ``"cuda"``
     :return: milliseconds per step
     """
+    synchronize(device)
     start = time.perf_counter()
     train(steps)
+    synchronize(device)
     return (time.perf_counter() - start) * 1000 / steps
 
 
@@ -313,7 +342,7 @@ def build_sb3(env: gym.Env, dataset: minari.MinariDataset, args: argparse.Namesp
         batch_size=args.batch_size,
         policy_kwargs=dict(n_critics=args.n_critics),
         learning_starts=0,
-        device="cpu",
+        device=args.device,
         seed=0,
     )
     obs = episode.observations
@@ -358,12 +387,15 @@ def build(
         batch_size=args.batch_size,
         precision=precision,
         policy_kwargs=policy_kwargs,
-        device="cpu",
+        device=args.device,
         seed=0,
         **kwargs,
     )
     model.set_logger(configure(None, []))
     model.learn(1, log_interval=None)
+    if args.compile != "none":
+        for module in (model.policy.critic, model.policy.critic_target, model.policy.actor.latent_pi):
+            module.compile(mode=args.compile)
     return Bench(
         config,
         precision,
@@ -420,6 +452,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=3, help="rounds (medians reported)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed gradient steps per variant first")
     parser.add_argument("--threads", type=int, default=th.get_num_threads(), help="torch threads")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where every row runs")
+    parser.add_argument(
+        "--compile", choices=COMPILE_MODES, default="none", help="torch.compile mode of the critics and actor"
+    )
     parser.add_argument("--configs", nargs="+", choices=CONFIGS, default=list(CONFIGS), help="besides sb3_sac")
     parser.add_argument("--precisions", nargs="+", choices=("bf16", "fp32"), default=["bf16", "fp32"])
     parser.add_argument("--num-samples", type=int, nargs="+", default=None, help="K (default: the presets', 20)")
@@ -440,6 +476,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error("--dataset-size must be at least 1000 (one episode) and --batch-size")
     if any(k < 1 for k in args.num_samples or ()):
         parser.error("--num-samples must be at least 1")
+    if args.device == "cuda" and not th.cuda.is_available():
+        parser.error("--device cuda: torch sees no CUDA device here (torch.cuda.is_available() is False)")
     return args
 
 
@@ -453,7 +491,7 @@ def measure_peaks(args: argparse.Namespace, rows: int) -> dict[str, float]:
     width = max(args.net_arch)
     dtypes = {"bf16": th.bfloat16, "fp32": th.float32}
     wanted = [p for p in ("bf16", "fp32") if p in args.precisions or p == "fp32"]
-    return {p: bmm_peak(args.n_critics, rows, width, dtypes[p], args.peak_repeats) for p in wanted}
+    return {p: bmm_peak(args.n_critics, rows, width, dtypes[p], args.peak_repeats, device=args.device) for p in wanted}
 
 
 def row_of(bench: Bench, base: Bench, peaks: dict[str, float]) -> dict[str, Any]:
@@ -484,6 +522,7 @@ def row_of(bench: Bench, base: Bench, peaks: dict[str, float]) -> dict[str, Any]
         "precision": bench.precision,
         "num_samples": bench.num_samples,
         "steps_per_s": round(1000 / ms, 1),
+        "hours_for_3m_steps": round(AUTHORS_STEPS * ms / 1000 / 3600, 1),
         "x_sb3": round(statistics.median(base.ms[0]) / ms, 2),
         "x_sb3_paired": round(statistics.median(b / a for a, b in zip(full, base.ms[0], strict=True)), 2),
         "ms_per_step": round(ms, 2),
@@ -514,7 +553,7 @@ def print_row(row: dict[str, Any], label: str) -> None:
     print(
         f"{label:>16} {row['precision']:>5} {row['steps_per_s']:8.1f} {row['x_sb3']:6.2f} ({row['x_sb3_paired']:4.2f})"
         f" {row['ms_per_step']:8.2f} {row['flops_per_step'] / 1e9:9.3f} {row['achieved_gflop_s']:8.1f}"
-        f" {100 * row['peak_fraction']:6.1f}%"
+        f" {100 * row['peak_fraction']:6.1f}% {row['hours_for_3m_steps']:8.1f}"
     )
     if len(row.get("ms_per_term", ())) > 1:
         parts = []
@@ -575,7 +614,7 @@ def measure(benches: list[Any], args: argparse.Namespace, peak_rows: int) -> dic
         for bench in benches:
             for i, variant in enumerate(bench.variants()):
                 with variant:
-                    bench.ms[i].append(time_steps(bench.train, args.steps))
+                    bench.ms[i].append(time_steps(bench.train, args.steps, args.device))
     # the better of the peaks before and after the rounds: a busy moment only lowers one of them
     after = measure_peaks(args, peak_rows)
     for bench in benches:
@@ -600,10 +639,12 @@ def report(benches: list[Any], args: argparse.Namespace, peaks: dict[str, float]
     width = max(args.net_arch)
     header = {
         "command": command_line(args),
-        "machine": machine_description(),
+        "machine": machine_description(args.device),
         "torch": th.__version__,
         "threads": args.threads,
-        "auto_precision": resolve_precision("auto", th.device("cpu")),
+        "device": args.device,
+        "compile": args.compile,
+        "auto_precision": resolve_precision("auto", th.device(args.device)),
         "peak_shape": [[args.n_critics, peak_rows, width], [args.n_critics, width, width]],
         "peak_gflop_s": {p: round(g, 1) for p, g in peaks.items()},
     }
@@ -614,7 +655,7 @@ def report(benches: list[Any], args: argparse.Namespace, peaks: dict[str, float]
     )
     print(
         f"{'config':>16} {'prec':>5} {'steps/s':>8} {'x SB3':>6} {'(pair)':>6} {'ms/step':>8} {'GFLOP':>9}"
-        f" {'GFLOP/s':>8} {'% peak':>7}"
+        f" {'GFLOP/s':>8} {'% peak':>7} {'h for 3M':>8}"
     )
     lines: list[dict] = [header]
     for bench in benches:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 
+import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.logger import configure
@@ -21,7 +23,7 @@ TINY = [
 ]  # fmt: skip
 ROW_KEYS = {
     "config", "precision", "num_samples", "steps_per_s", "x_sb3", "x_sb3_paired", "ms_per_step", "flops_per_step",
-    "achieved_gflop_s", "peak_gflop_s", "peak_fraction", "rounds_ms",
+    "achieved_gflop_s", "peak_gflop_s", "peak_fraction", "rounds_ms", "hours_for_3m_steps",
 }  # fmt: skip
 TERM_KEYS = {"ms_per_term", "flops_per_term", "term_peak_fraction"}
 
@@ -34,6 +36,7 @@ def test_main_runs_and_writes_json_lines(tmp_path):
     assert [json.loads(line) for line in out.read_text().splitlines()] == lines
     header, *rows = lines
     assert set(header) >= {"command", "machine", "torch", "threads", "auto_precision", "peak_shape"}
+    assert header["device"] == "cpu" and header["compile"] == "none" and "no GPU used" in header["machine"]
     assert header["peak_shape"] == [[2, 2 * 16, 32], [2, 32, 32]]  # critics, K * batch, width
     assert set(header["peak_gflop_s"]) == {"bf16", "fp32"}
     assert all(gflops > 0 for gflops in header["peak_gflop_s"].values())
@@ -59,6 +62,7 @@ def test_main_runs_and_writes_json_lines(tmp_path):
     for row in ours:
         assert set(row) >= ROW_KEYS | TERM_KEYS
         assert row["steps_per_s"] > 0 and row["flops_per_step"] > 0 and len(row["rounds_ms"]) == 1
+        assert row["hours_for_3m_steps"] == round(3e6 * row["ms_per_step"] / 1000 / 3600, 1)
         assert row["peak_gflop_s"] == round(header["peak_gflop_s"][row["precision"]], 1)
         assert set(row["ms_per_term"]) == set(row["flops_per_term"]) == terms[row["config"]]
         # the FLOPs of the terms are differences of exact counts: they add up to the step's
@@ -68,6 +72,22 @@ def test_main_runs_and_writes_json_lines(tmp_path):
     # each perturbed term runs matmuls on the K * batch perturbed states
     rorl = rows[3]
     assert all(rorl["flops_per_term"][name] > 0 for name in ("policy_smooth", "q_smooth", "ood"))
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on the CPU needs a C++ compiler")
+def test_compiled_models_run_the_same_matmuls(tmp_path):
+    argv = [*TINY, "--configs", "rorl", "--precisions", "fp32"]
+    eager = throughput.main([*argv, "--out", str(tmp_path / "eager.jsonl")])
+    compiled = throughput.main([*argv, "--compile", "default", "--out", str(tmp_path / "compiled.jsonl")])
+    assert compiled[0]["compile"] == "default" and "--compile default" in compiled[0]["command"]
+    assert [row["flops_per_step"] for row in compiled[1:]] == [row["flops_per_step"] for row in eager[1:]]
+
+
+@pytest.mark.skipif(th.cuda.is_available(), reason="this machine has a CUDA device")
+def test_cuda_is_refused_where_there_is_none(capsys):
+    with pytest.raises(SystemExit):
+        throughput.parse_args(["--device", "cuda"])
+    assert "--device cuda: torch sees no CUDA device here" in capsys.readouterr().err
 
 
 def test_flop_counter_counts_batched_critic_forward_and_backward():
