@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from benchmarks import common, grid, load_speed, oos_eval, q_quality, report, run
+from benchmarks import common, grid, k_fidelity, load_speed, oos_eval, q_quality, report, run
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.evaluation import NormalizedEvalCallback
 from sb3_dasp.presets import preset
@@ -335,3 +335,45 @@ def test_differences_names_the_nested_keys_that_differ():
     now = {"config": "rorl-k2", "settings": {"budget": 40, "eval_episodes": 2}, "seed": 0}
     assert grid.differences(found, now) == {"seed": (None, 0), "settings.eval_episodes": (1, 2)}
     assert grid.differences(now, now) == {}
+
+
+def test_k_fidelity_measures_without_training(hopper_ids, tmp_path):
+    kwargs = dict(n_critics=2, num_samples=2, batch_size=32, seed=0, policy_kwargs=dict(net_arch=[32, 32]))
+    model = RORL("MlpPolicy", dataset=hopper_ids[0], **kwargs)
+    model.learn(20)
+    model.save(tmp_path / "rorl.zip")
+    before = th.cat([p.detach().flatten() for p in model.policy.parameters()]), model.log_ent_coef.detach().clone()
+
+    # the same seeds give the same gradients: the batch and the perturbations are the measurement's own
+    first, second = (k_fidelity.step_gradients(model, batch_seed=3, draw_seed=7) for _ in range(2))
+    assert first[0] == second[0] and all(th.equal(first[1][name], second[1][name]) for name in k_fidelity.GRADIENTS)
+    assert set(first[0]) == {"policy", "policy_smooth", "td", "q_smooth", "ood"}
+    # the perturbed terms' gradient, by hand: the whole gradient minus SAC-N's terms'
+    _, other_draw = k_fidelity.step_gradients(model, batch_seed=3, draw_seed=8)
+    assert not th.equal(other_draw["critic_perturbed"], first[1]["critic_perturbed"])
+    assert th.allclose(
+        other_draw["critic"] - other_draw["critic_perturbed"],
+        first[1]["critic"] - first[1]["critic_perturbed"],
+        atol=1e-5,
+    )
+    after = th.cat([p.detach().flatten() for p in model.policy.parameters()]), model.log_ent_coef.detach()
+    assert th.equal(before[0], after[0]) and th.equal(before[1], after[1])  # nothing was trained
+
+    argv = ["--model", str(tmp_path / "rorl.zip"), "--dataset", hopper_ids[0], "--ks", "1", "2", "4"]
+    report = k_fidelity.main([*argv, "--batches", "2"])
+    assert report["reference"] == 4 and set(report["results"]) == {"1", "2", "4"}
+    for row in report["results"].values():
+        assert all(abs(row[f"cos_{name}"]) <= 1 + 1e-6 and row[f"norm_{name}"] > 0 for name in k_fidelity.GRADIENTS)
+        assert 0 < row["share_critic"] < 1 and 0 < row["share_actor"] < 1
+    floor = report["results"]["4"]
+    assert floor["cos_critic_perturbed"] < 1  # another draw of the perturbations: the noise floor
+    # the max over more perturbations is at least as large, on average over the same batches
+    assert report["results"]["1"]["terms"]["q_smooth"] <= floor["terms"]["q_smooth"]
+    assert "| 4 (noise floor) |" in (tmp_path / "k_fidelity.md").read_text()
+    with pytest.raises(SystemExit, match="overwrite"):
+        k_fidelity.main(argv)
+    with pytest.raises(SystemExit):
+        k_fidelity.main([*argv, "--reference", "3", "--overwrite"])
+    SACN("MlpPolicy", dataset=hopper_ids[0], n_critics=2, seed=0).save(tmp_path / "sacn.zip")
+    with pytest.raises(SystemExit):
+        k_fidelity.main(["--model", str(tmp_path / "sacn.zip"), "--dataset", hopper_ids[0], "--out", "x.json"])

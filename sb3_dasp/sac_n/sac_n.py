@@ -101,11 +101,13 @@ class SACN(OfflineSAC):
                 q_mean=batch.cache["q_data"].detach().mean(),
             )
 
-    def _sample_batch(self, batch_size: int) -> TrainBatch:
+    def _sample_batch(self, batch_size: int, update_ent_coef: bool = True) -> TrainBatch:
         """Sample the step's transitions, run the actor at their states and next states, update the entropy
         coefficient.
 
         :param batch_size: number of transitions
+        :param update_ent_coef: take the entropy coefficient's step (False: leave it, and every parameter, as it is,
+            for measuring a step's losses and gradients without taking it)
         :return: the batch, with the updated entropy coefficient
         """
         assert self.replay_buffer is not None
@@ -115,7 +117,8 @@ class SACN(OfflineSAC):
         pi = ActorSample(*(tensor[:batch_size] for tensor in sample))
         next_actions = sample.actions[batch_size:].detach()
         next_log_prob = sample.log_prob[batch_size:].detach()
-        return TrainBatch(data, pi, next_actions, next_log_prob, self._update_ent_coef(pi.log_prob))
+        ent_coef = self._update_ent_coef(pi.log_prob) if update_ent_coef else self._ent_coef()
+        return TrainBatch(data, pi, next_actions, next_log_prob, ent_coef)
 
     def _update_ent_coef(self, log_prob: th.Tensor) -> th.Tensor:
         """One step of the learned entropy coefficient toward the target entropy (SAC's), first in the step as in
@@ -131,6 +134,12 @@ class SACN(OfflineSAC):
         ent_coef_loss.backward()
         self.ent_coef_optimizer.step()
         self._train_stats["ent_coef_loss"] = ent_coef_loss.detach()
+        return self._ent_coef()
+
+    def _ent_coef(self) -> th.Tensor:
+        """The entropy coefficient as it is now: the fixed one, or exp of the learned log (detached)."""
+        if self.log_ent_coef is None:
+            return self.ent_coef_tensor
         return th.exp(self.log_ent_coef.detach())
 
     def compute_actor_loss(self, batch: TrainBatch) -> LossTerms:
