@@ -250,7 +250,8 @@ def replay(seed, fn, *args, **kwargs):
 
 def test_sample_batch_actor_pass_and_entropy_coefficient(hopper):
     """The step's data are dataset rows, its actions a ~ pi(.|s) and a' ~ pi(.|s') are reparametrised squashed
-    Gaussian samples, and the entropy coefficient takes one Adam step toward the target entropy -|A| first."""
+    Gaussian samples, and the entropy coefficient takes one Adam step toward the target entropy -|A| first, while
+    the step's losses use its value from before (as the authors' code)."""
     model = make(SACN, hopper)
     log_alpha = model.log_ent_coef.detach().clone()
     th.manual_seed(3)
@@ -282,7 +283,7 @@ def test_sample_batch_actor_pass_and_entropy_coefficient(hopper):
     # Adam's first step: lr * m_hat / (sqrt(v_hat) + eps) = lr * g / (|g| + eps)
     expected_log_alpha = log_alpha - 1e-3 * gradient / (gradient.abs() + 1e-8)
     th.testing.assert_close(model.log_ent_coef.detach(), expected_log_alpha, **TOL)
-    th.testing.assert_close(batch.ent_coef.reshape(()), expected_log_alpha.exp().reshape(()), **TOL)
+    th.testing.assert_close(batch.ent_coef.reshape(()), log_alpha.exp().reshape(()), **TOL)
     th.testing.assert_close(
         model._train_stats["ent_coef_loss"], (-(log_alpha * (log_prob[:BATCH] + target_entropy)).mean()), **TOL
     )

@@ -32,7 +32,7 @@ class TrainBatch:
     :param pi: reparametrised actions at the dataset states, with their graph to the actor
     :param next_actions: actions a' ~ pi(.|s') at the next states (detached)
     :param next_log_prob: their log-probability (detached)
-    :param ent_coef: the entropy coefficient of this step
+    :param ent_coef: the entropy coefficient of this step's losses (its value before this step's update)
     :param cache: tensors that several terms share (a perturbed actor pass, the critics' Q of the data)
     """
 
@@ -52,7 +52,8 @@ class SACN(OfflineSAC):
 
     Each gradient step, in the order of the RORL and DASP code: one actor pass at the dataset and next states,
     the entropy coefficient's update, then the actor's and the critics' losses, both computed with the networks
-    as they were at the start of the step, then the actor's and the critics' updates and the Polyak targets.
+    (and the entropy coefficient) as they were at the start of the step, then the actor's and the critics'
+    updates and the Polyak targets.
     The losses are sums of named terms, from :meth:`compute_actor_loss` and :meth:`compute_critic_loss`, which
     subclasses extend; each term is logged under ``train/``.
 
@@ -108,7 +109,7 @@ class SACN(OfflineSAC):
         :param batch_size: number of transitions
         :param update_ent_coef: take the entropy coefficient's step (False: leave it, and every parameter, as it is,
             for measuring a step's losses and gradients without taking it)
-        :return: the batch, with the updated entropy coefficient
+        :return: the batch, with the entropy coefficient as it was before its step, which the losses use
         """
         assert self.replay_buffer is not None
         data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -117,24 +118,25 @@ class SACN(OfflineSAC):
         pi = ActorSample(*(tensor[:batch_size] for tensor in sample))
         next_actions = sample.actions[batch_size:].detach()
         next_log_prob = sample.log_prob[batch_size:].detach()
-        ent_coef = self._update_ent_coef(pi.log_prob) if update_ent_coef else self._ent_coef()
+        ent_coef = self._ent_coef()
+        if update_ent_coef:
+            self._update_ent_coef(pi.log_prob)
         return TrainBatch(data, pi, next_actions, next_log_prob, ent_coef)
 
-    def _update_ent_coef(self, log_prob: th.Tensor) -> th.Tensor:
-        """One step of the learned entropy coefficient toward the target entropy (SAC's), first in the step as in
-        the RORL code, which then uses the updated coefficient.
+    def _update_ent_coef(self, log_prob: th.Tensor) -> None:
+        """One step of the learned entropy coefficient toward the target entropy (SAC's). The step's losses use the
+        coefficient from before it, as the RORL and DASP code does (it takes ``alpha = log_alpha.exp()`` before
+        its alpha optimiser steps), so the step may come first.
 
         :param log_prob: log-probability of the actor's actions at the dataset states
-        :return: the entropy coefficient for this step's losses
         """
         if self.ent_coef_optimizer is None or self.log_ent_coef is None:
-            return self.ent_coef_tensor
+            return
         ent_coef_loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
         self.ent_coef_optimizer.zero_grad()
         ent_coef_loss.backward()
         self.ent_coef_optimizer.step()
         self._train_stats["ent_coef_loss"] = ent_coef_loss.detach()
-        return self._ent_coef()
 
     def _ent_coef(self) -> th.Tensor:
         """The entropy coefficient as it is now: the fixed one, or exp of the learned log (detached)."""
