@@ -90,8 +90,8 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
     if match["norm"]:
         kwargs["normalize_observations"] = True
     policy_kwargs: dict[str, Any] = {"dasp_forward_model": "residual"} if match["res"] else {}
-    if match["authors"]:
-        policy_kwargs["dasp_model"] = "authors"
+    if match["authors"]:  # as their code trains it: on raw states, which its weight of 10 was set for
+        policy_kwargs.update(dasp_model="authors", dasp_normalize_states=False)
     if match["init"]:
         policy_kwargs["weight_init"] = "authors"
     if policy_kwargs:

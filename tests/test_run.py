@@ -259,7 +259,8 @@ def test_config_algorithm():
     algo, kwargs = common.config_algorithm("dasp-res-ainit", medium)
     assert kwargs["policy_kwargs"] == {"dasp_forward_model": "residual", "weight_init": "authors"}
     assert common.config_algorithm("rorl-ainit", medium)[1]["policy_kwargs"] == {"weight_init": "authors"}
-    assert common.config_algorithm("dasp-k2-authors", medium)[1]["policy_kwargs"] == {"dasp_model": "authors"}
+    authors = {"dasp_model": "authors", "dasp_normalize_states": False}
+    assert common.config_algorithm("dasp-k2-authors", medium)[1]["policy_kwargs"] == authors
     assert common.config_algorithm("sacn-norm-ainit", medium) == (
         SACN,
         {"normalize_observations": True, "policy_kwargs": {"weight_init": "authors"}},
