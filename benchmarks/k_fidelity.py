@@ -175,6 +175,11 @@ def markdown(results: dict[int, dict[str, Any]], reference: int) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Measure the model's step at each K, print the tables and write ``--out`` (JSON) and its markdown beside it.
+
+    :param argv: the arguments (None: ``sys.argv``)
+    :return: the JSON report
+    """
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, help="a saved RORL or DASP model (zip)")
     parser.add_argument("--dataset", required=True, help="the Minari dataset id it was trained on")
