@@ -113,16 +113,17 @@ def load_cell_model(folder: Path, config: str) -> OfflineSAC:
     return ALGORITHMS[match["algo"]].load(folder / "last_model.zip", device="cpu")
 
 
-def finished_cells(out: Path) -> list[tuple[Path, dict[str, Any]]]:
+def finished_cells(out: Path, must_exist: bool = True) -> list[tuple[Path, dict[str, Any]]]:
     """
     The finished cells under a grid's ``--out`` folder, whatever grid wrote them.
 
     :param out: The grid's ``--out`` folder.
+    :param must_exist: Refuse a folder without any (False: an empty list).
     :return: ``(cell folder, result)`` of each finished cell, sorted by folder.
-    :raises SystemExit: when there is none.
+    :raises SystemExit: when there is none and ``must_exist``.
     """
     paths = sorted(out.glob(f"cells/*/*/seed*/{RESULT_FILE}"))
-    if not paths:
+    if not paths and must_exist:
         raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
     return [(path.parent, json.loads(path.read_text())) for path in paths]
 

@@ -176,7 +176,12 @@ def write_plots(results: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
 
 
 def write_report(
-    results: Sequence[dict[str, Any]], settings: Settings, out_dir: Path, command: str, n_cells: int
+    results: Sequence[dict[str, Any]],
+    settings: Settings,
+    out_dir: Path,
+    command: str,
+    n_cells: int,
+    others: Sequence[str] = (),
 ) -> str:
     """
     Write ``evaluations.csv``, ``oos.csv``, the plots and ``results.md`` (command, settings, machine, tables).
@@ -186,6 +191,8 @@ def write_report(
     :param out_dir: Output folder.
     :param command: The command line of the run.
     :param n_cells: Number of cells of the grid.
+    :param others: Finished cells under ``out_dir`` outside this grid (``dataset config seed<k>``), named in
+        ``results.md`` so that a reader knows the report does not cover them.
     :return: The markdown of ``results.md``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -218,6 +225,11 @@ def write_report(
             markdown_tables(results) if results else "No finished cell.\n",
             "Files: " + ", ".join(files),
             "",
+            *(
+                [f"Also under this folder, not in this report (another command's cells): {', '.join(others)}.", ""]
+                if others
+                else []
+            ),
         ]
     )
     with atomic_write(out_dir / "results.md", "w") as file:

@@ -26,7 +26,8 @@ refused). Each evaluation's episodes are seeded by its step. ``--extend`` takes 
 ``--workers`` spawned processes (``--threads`` torch threads each, 1 by default), or as tasks of a Ray cluster with
 ``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at
 the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``,
-``results.md`` (tables, with the command and the machine) and PNG plots (the ``plots`` extra).
+``results.md`` (tables, with the command and the machine, naming the folder's finished cells of other commands,
+which it leaves out) and PNG plots (the ``plots`` extra).
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks.common import config_algorithm
-from benchmarks.grid import Settings, load_results, run_grid
+from benchmarks.common import config_algorithm, finished_cells
+from benchmarks.grid import Settings, cell_dir, load_results, run_grid
 from benchmarks.presets import PRESETS, make_preset
 from benchmarks.report import write_report
 
@@ -124,7 +125,13 @@ def main(argv: Sequence[str] | None = None) -> str:
     if not args.report_only:
         run_grid(cells, settings, args.workers, args.ray, args.extend)
     command = "python -m benchmarks.run " + shlex.join(sys.argv[1:] if argv is None else argv)
-    text = write_report(load_results(settings, cells), settings, Path(args.out), command, len(cells))
+    folders = {cell_dir(settings, *cell) for cell in cells}
+    others = [
+        f"{result['dataset']} {result['config']} seed{result['seed']}"
+        for folder, result in finished_cells(Path(args.out), must_exist=False)
+        if folder not in folders
+    ]
+    text = write_report(load_results(settings, cells), settings, Path(args.out), command, len(cells), others)
     print(text)
     return text
 

@@ -67,6 +67,14 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
 
     text = run.main([*common, "--seeds", "0", "1", "--report-only"])
     assert "4 of 8 cells finished" in text and _results(out) == finished
+    assert "not in this report" not in text
+    # a report of part of the folder names the cells it leaves out
+    part = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "--threads", "2", *TINY]
+    text = run.main([*part, "--out", str(out), "--report-only"])
+    others = (
+        "test/hopper/random-v0 dasp-k2 seed0, test/hopper/random-v1 dasp-k2 seed0, test/hopper/random-v1 sacn seed0"
+    )
+    assert f"Also under this folder, not in this report (another command's cells): {others}." in text
     with pytest.raises(ValueError, match="other settings"):
         run.main([*argv, "--budget", "20"])
 
