@@ -79,9 +79,9 @@ def step_gradients(model: RORL, batch_seed: int, draw_seed: int) -> tuple[dict[s
     th.manual_seed(batch_seed)
     batch = model._sample_batch(model.batch_size, update_ent_coef=False)
     th.manual_seed(draw_seed)
-    with autocast(model._precision, model.device):
+    with autocast(model.resolved_precision, model.device):
         actor_terms = model.compute_actor_loss(batch)
-    with autocast(model._precision, model.device):
+    with autocast(model.resolved_precision, model.device):
         critic_terms = model.compute_critic_loss(batch)
     grads: dict[str, th.Tensor] = {}
     grads["actor"], grads["actor_perturbed"] = _gradients(
@@ -210,13 +210,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "command": command,
         "machine": machine_description(),
         "model_steps": model.num_timesteps,
-        "precision": model._precision,
+        "precision": model.resolved_precision,
         "reference": reference,
         "results": {str(k): row for k, row in results.items()},
     }
     text = (
         f"Command: `{command}`\n\nMachine: {machine_description()}. Model at {model.num_timesteps} steps, "
-        f"{model._precision}; {args.batches} batches.\n\n" + markdown(results, reference)
+        f"{model.resolved_precision}; {args.batches} batches.\n\n" + markdown(results, reference)
     )
     with atomic_write(out, "w") as file:
         file.write(json.dumps(report, indent=1))

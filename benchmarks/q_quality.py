@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> str:
             fit.update({f"{name}_own": value for name, value in own.items()})
         fit["score"] = result["evaluations"][-1]["normalized_score"]
         fit["steps"] = model.num_timesteps
-        rows[str(grid), model.precision, result["config"]].append(fit)
+        rows[str(grid), model.resolved_precision, result["config"]].append(fit)
         print(f"{folder}: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.items()), flush=True)
 
     lines = [

@@ -229,7 +229,7 @@ def test_normalized_observations_are_saved_and_used(algo, hopper_dataset):
 @pytest.mark.parametrize("algo", [EDAC, DASP], ids=lambda algo: algo.__name__)
 def test_precisions_train(algo, hopper_dataset, precision):
     model = make(algo, hopper_dataset, precision=precision)
-    assert model._precision == resolve_precision(precision, model.device)
+    assert model.resolved_precision == resolve_precision(precision, model.device)
     model.learn(10)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
     assert all(p.dtype == th.float32 for p in model.policy.parameters())

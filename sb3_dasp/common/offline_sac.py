@@ -193,6 +193,12 @@ class OfflineSAC(SAC):
         if _init_setup_model:
             self._setup_model()
 
+    @property
+    def resolved_precision(self) -> str:
+        """The precision training runs in, ``"bf16"`` or ``"fp32"``: ``precision`` with ``"auto"`` resolved for
+        this device."""
+        return self._precision
+
     def _setup_model(self) -> None:
         super()._setup_model()
         self._precision = resolve_precision(self.precision, self.device)
