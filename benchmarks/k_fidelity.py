@@ -16,8 +16,9 @@ coefficient's step is not taken either). Printed and written to ``--out`` (JSON,
   ``policy`` and ``td``, which do not depend on K); the reference K against itself, with other perturbations of the
   same batch, is the noise floor: a K whose cosines reach it moves the parameters as the reference does, up to the
   reference's own randomness;
-- the ratio of the gradients' norms to the reference's, and the perturbed terms' share of each network's gradient
-  norm (how much of the update K can change at all).
+- the ratio of the gradients' norms to the reference's (the median over batches: the max over perturbations of
+  policy smoothing has a long tail), and the perturbed terms' share of each network's gradient norm (how much of
+  the update K can change at all).
 
 This is the step-level half of the CPU-preset question (the smallest K whose 30k-step result stays within noise of
 K = 20's): it says which K change each update little, not how small changes add up over training, which only
@@ -105,7 +106,8 @@ def measure(model: RORL, ks: Sequence[int], reference: int, batches: int, seed: 
     :param batches: batches to average over
     :param seed: first batch seed
     :return: per K: ``terms`` (means), then for each gradient of :data:`GRADIENTS` its cosine with the reference's
-        (``cos_<name>``, and its std over batches) and its norm over the reference's (``norm_<name>``), and each
+        (``cos_<name>``, and its std over batches) and its norm over the reference's (``norm_<name>``, the median
+        over batches), and each
         network's perturbed share (``share_<network>``, the norm of its perturbed terms' gradient over its whole
         gradient's), each a mean over batches; the reference K's row is its second draw against the first
     """
@@ -133,7 +135,8 @@ def measure(model: RORL, ks: Sequence[int], reference: int, batches: int, seed: 
     results: dict[int, dict[str, Any]] = {}
     for k, row in rows.items():
         terms = {name.removeprefix("term/"): float(np.mean(v)) for name, v in row.items() if name.startswith("term/")}
-        stats = {name: float(np.mean(v)) for name, v in row.items() if not name.startswith("term/")}
+        stats = {name: float(np.mean(v)) for name, v in row.items() if not name.startswith(("term/", "norm_"))}
+        stats.update({name: float(np.median(v)) for name, v in row.items() if name.startswith("norm_")})
         stats.update({f"cos_{name}_std": float(np.std(row[f"cos_{name}"])) for name in GRADIENTS})
         results[k] = {"terms": terms, **stats}
     return results
@@ -153,8 +156,8 @@ def markdown(results: dict[int, dict[str, Any]], reference: int) -> str:
         lines.append(f"| {label[k]} | " + " | ".join(f"{row['terms'][name]:.4g}" for name in names) + " |")
     lines += [
         "",
-        f"Cosine with the gradient at K = {reference} (mean ± std over batches), norm ratio to it, and the perturbed "
-        "terms' share of each network's gradient norm:",
+        f"Cosine with the gradient at K = {reference} (mean ± std over batches), norm ratio to it (median over "
+        "batches), and the perturbed terms' share of each network's gradient norm:",
         "",
         "| K | "
         + " | ".join(f"cos {name}" for name in GRADIENTS)
