@@ -107,9 +107,9 @@ def measure(model: RORL, ks: Sequence[int], reference: int, batches: int, seed: 
     :param seed: first batch seed
     :return: per K: ``terms`` (means), then for each gradient of :data:`GRADIENTS` its cosine with the reference's
         (``cos_<name>``, and its std over batches) and its norm over the reference's (``norm_<name>``, the median
-        over batches), and each
-        network's perturbed share (``share_<network>``, the norm of its perturbed terms' gradient over its whole
-        gradient's), each a mean over batches; the reference K's row is its second draw against the first
+        over batches), and each network's perturbed share (``share_<network>``, the norm of its perturbed terms'
+        gradient over its whole gradient's), the others means over batches; the reference K's row is its second
+        draw against the first
     """
     saved = model.num_samples
     rows: dict[int, dict[str, list[float]]] = {k: defaultdict(list) for k in ks}
