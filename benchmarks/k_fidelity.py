@@ -43,7 +43,6 @@ from benchmarks.common import machine_description, refuse_overwrite
 from sb3_dasp import ALGORITHMS, RORL
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import read_saved_data
-from sb3_dasp.common.precision import autocast
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.sac_n.sac_n import LossTerms
 
@@ -80,10 +79,7 @@ def step_gradients(model: RORL, batch_seed: int, draw_seed: int) -> tuple[dict[s
     th.manual_seed(batch_seed)
     batch = model._sample_batch(model.batch_size, update_ent_coef=False)
     th.manual_seed(draw_seed)
-    with autocast(model.resolved_precision, model.device):
-        actor_terms = model.compute_actor_loss(batch)
-    with autocast(model.resolved_precision, model.device):
-        critic_terms = model.compute_critic_loss(batch)
+    actor_terms, critic_terms = model._step_losses(batch)  # as train() computes them
     grads: dict[str, th.Tensor] = {}
     grads["actor"], grads["actor_perturbed"] = _gradients(
         actor_terms, [p for p in model.actor.parameters() if p.requires_grad]

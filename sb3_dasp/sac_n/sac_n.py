@@ -75,11 +75,7 @@ class SACN(OfflineSAC):
 
         for _ in range(gradient_steps):
             batch = self._sample_batch(batch_size)
-            # each loss runs its forward passes in an autocast region and its update outside it
-            with autocast(self._precision, self.device):
-                actor_terms = self.compute_actor_loss(batch)
-            with autocast(self._precision, self.device):
-                critic_terms = self.compute_critic_loss(batch)
+            actor_terms, critic_terms = self._step_losses(batch)
             actor_loss, critic_loss = actor_terms.total, critic_terms.total
             self.actor.optimizer.zero_grad()
             actor_loss.backward()
@@ -101,6 +97,19 @@ class SACN(OfflineSAC):
                 ent_coef=batch.ent_coef.detach().reshape(()),
                 q_mean=batch.cache["q_data"].detach().mean(),
             )
+
+    def _step_losses(self, batch: TrainBatch) -> tuple[LossTerms, LossTerms]:
+        """The step's actor and critic loss terms on its batch, in that order, each loss's forward passes in an
+        autocast region of its own (its update runs outside it).
+
+        :param batch: the step's batch
+        :return: the actor's terms and the critics' terms
+        """
+        with autocast(self._precision, self.device):
+            actor_terms = self.compute_actor_loss(batch)
+        with autocast(self._precision, self.device):
+            critic_terms = self.compute_critic_loss(batch)
+        return actor_terms, critic_terms
 
     def _sample_batch(self, batch_size: int, update_ent_coef: bool = True) -> TrainBatch:
         """Sample the step's transitions, run the actor at their states and next states, update the entropy
