@@ -522,7 +522,8 @@ def row_of(bench: Bench, base: Bench, peaks: dict[str, float]) -> dict[str, Any]
         "precision": bench.precision,
         "num_samples": bench.num_samples,
         "steps_per_s": round(1000 / ms, 1),
-        "hours_for_3m_steps": round(AUTHORS_STEPS * ms / 1000 / 3600, 1),
+        # from the printed ms per step, so that the row's two figures agree
+        "hours_for_3m_steps": round(AUTHORS_STEPS * round(ms, 2) / 1000 / 3600, 1),
         "x_sb3": round(statistics.median(base.ms[0]) / ms, 2),
         "x_sb3_paired": round(statistics.median(b / a for a, b in zip(full, base.ms[0], strict=True)), 2),
         "ms_per_step": round(ms, 2),
