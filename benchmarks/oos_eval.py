@@ -7,9 +7,10 @@ levels and modes, without training again.
     MINARI_DATASETS_PATH=/work/data/minari python -m benchmarks.oos_eval benchmarks/results/hopper100k-10k \\
         --start-step 20 --episodes 5
 
-Every finished cell under ``OUT/cells`` is loaded (``last_model.zip``, or ``last_model.d3`` for the TD3+BC anchor,
-which needs the ``anchors`` extra) and evaluated with ``sb3_dasp.oos.evaluate_oos`` from its evaluation seed
-(10000 + seed, as in the runner). Writes ``OUT/oos-step<k>.csv`` and ``OUT/oos-step<k>.md`` and prints the table.
+Every finished cell under ``OUT/cells`` of the ``--configs`` given (default: all) is loaded (``last_model.zip``, or
+``last_model.d3`` for the TD3+BC anchor, which needs the ``anchors`` extra) and evaluated with
+``sb3_dasp.oos.evaluate_oos`` from its evaluation seed (10000 + seed, as in the runner). Writes
+``OUT/oos-step<k>.csv`` and ``OUT/oos-step<k>.md`` and prints the table.
 """
 
 from __future__ import annotations
@@ -45,13 +46,16 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("out", help="the grid's --out folder")
     parser.add_argument("--start-step", type=int, required=True, help="agent steps before the perturbation")
     parser.add_argument("--episodes", type=int, default=5, help="episodes per condition")
+    parser.add_argument("--configs", nargs="+", default=None, help="configurations to include (default: all)")
     parser.add_argument("--overwrite", action="store_true", help="replace the reports of an earlier run")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     out = Path(args.out)
     stem = out / f"oos-step{args.start_step}"
     refuse_overwrite(stem.with_suffix(".csv"), stem.with_suffix(".md"), overwrite=args.overwrite)
-    cells = finished_cells(out)
+    cells = [cell for cell in finished_cells(out) if args.configs is None or cell[1]["config"] in args.configs]
+    if not cells:
+        raise SystemExit(f"No finished cells with configs {args.configs} under {out}/cells")
     results = [result for _, result in cells]
     datasets = {
         dataset_id: resolve_dataset(dataset_id, download=False) for dataset_id in {r["dataset"] for r in results}

@@ -351,8 +351,8 @@ def export_metadata(model: OfflineSAC, format: str, source: pathlib.Path | None 
         },
         "training": {
             "num_timesteps": int(model.num_timesteps),
-            "precision": getattr(model, "precision", None),
-            "resolved_precision": getattr(model, "_precision", None),
+            "precision": model.precision,
+            "resolved_precision": model.resolved_precision,
             "seed": model.seed,
             "dataset_id": model.dataset_id,
         },

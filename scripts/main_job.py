@@ -76,7 +76,7 @@ def main() -> None:
     )
     print(
         f"Training DASP ({PRESET} preset, K={args.num_samples}): {args.pretrain_steps} pretraining + {args.steps} "
-        f"RL gradient steps ({model._precision}, {th.get_num_threads()} threads)"
+        f"RL gradient steps ({model.resolved_precision}, {th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
     eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
@@ -87,7 +87,7 @@ def main() -> None:
         "settings": f"preset {PRESET} with num_samples={args.num_samples}",
         "gradient_steps": args.steps,
         "dasp_pretrain_steps": args.pretrain_steps,
-        "precision": model._precision,
+        "precision": model.resolved_precision,
         "episodes": args.episodes,
         "mean_return": result["mean_return"],
         "std_return": result["std_return"],

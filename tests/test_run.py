@@ -184,6 +184,9 @@ def test_workers_and_oos(hopper_ids, tmp_path):
         oos_eval.main([str(out), "--start-step", "1", "--episodes", "1"])
     with pytest.raises(SystemExit, match="No finished cells"):
         oos_eval.main([str(tmp_path / "empty"), "--start-step", "1"])
+    with pytest.raises(SystemExit, match=r"No finished cells with configs \['dasp'\]"):
+        oos_eval.main([str(out), "--start-step", "2", "--configs", "dasp"])
+    assert "| sacn | 2 |" in oos_eval.main([str(out), "--start-step", "2", "--episodes", "1", "--configs", "sacn"])
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
