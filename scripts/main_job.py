@@ -5,7 +5,7 @@ with no network it builds ``local/hopper/medium-v0`` instead, from the medium-le
 shipped with the package, and says so. It prints the dataset used, the normalised score (D4RL scale) and where
 the model and a JSON summary were written.
 
-    python scripts/main_job.py                       # about 10 minutes on 2 CPU cores
+    python scripts/main_job.py                       # about 10 minutes on 2 CPU cores with AMX, 26 without
     python scripts/main_job.py --steps 3000000 --pretrain-steps 100000 --num-samples 20   # the paper's run
 """
 
