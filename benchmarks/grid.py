@@ -7,8 +7,9 @@ models and ``evaluations.npz`` beside it; a cell with that file is skipped, so a
 (:func:`run_grid`). A cell of an SB3 configuration stopped mid-way (the machine went, the session ended) goes on
 from its last evaluation's ``last_model.zip``, and ends with the parameters and evaluations it would have had if
 never stopped (on the same machine); ``cell_settings.json`` beside it holds the settings it started with, and
-another run's settings are refused, as is a stopped cell without that file (its models are kept). The cells run in
-this process, in spawned worker processes or as tasks of a Ray cluster.
+another run's settings are refused, as is a stopped cell without that file (its models are kept);
+``train_time.json`` holds its training seconds up to its last evaluation, so that its steps/s cover all its runs.
+The cells run in this process, in spawned worker processes or as tasks of a Ray cluster.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import gymnasium as gym
 import minari
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -43,6 +45,9 @@ FREE_SETTINGS = ("out_dir", "datasets_path")
 
 #: The file of a cell's folder that holds the settings it started with (see :func:`stopped_cell`).
 CELL_SETTINGS_FILE = "cell_settings.json"
+
+#: The file of a cell's folder that holds its training seconds up to its last evaluation (see :class:`TrainClock`).
+TRAIN_TIME_FILE = "train_time.json"
 
 #: Columns of an evaluation in ``evaluations.csv`` (and keys of a cell result's ``evaluations``).
 EVAL_KEYS = ("step", "mean_return", "std_return", "normalized_score", "normalized_score_std")
@@ -164,6 +169,46 @@ def stopped_cell(folder: Path, started_with: dict[str, Any]) -> bool:
     return True
 
 
+class TrainClock(BaseCallback):
+    """
+    Called after each evaluation: writes the cell's training seconds so far, over all its runs, to
+    ``TRAIN_TIME_FILE``, so that a stopped cell's earlier runs count in its steps/s when it goes on.
+
+    :param path: The cell's ``TRAIN_TIME_FILE``.
+    :param seconds_before: Training seconds of the cell's earlier runs up to the step this run starts from (0 for
+        a new cell), or None when they are unknown (a stopped cell of older code, or stopped between its model and
+        this file): then none is written.
+    :param start: ``time.time()`` when this run started.
+    """
+
+    def __init__(self, path: Path, seconds_before: float | None, start: float):
+        super().__init__()
+        self.path = path
+        self.seconds_before = seconds_before
+        self.start = start
+
+    @classmethod
+    def resume(cls, folder: Path, resumed_from: int, start: float) -> TrainClock:
+        """The clock of a run of the cell in ``folder`` that starts from step ``resumed_from`` (0: a new cell)."""
+        path = folder / TRAIN_TIME_FILE
+        seconds_before = 0.0 if resumed_from == 0 else None
+        if resumed_from and path.exists():
+            saved = json.loads(path.read_text())
+            seconds_before = saved["train_seconds"] if saved["step"] == resumed_from else None
+        return cls(path, seconds_before, start)
+
+    def total(self) -> float | None:
+        """Training seconds of the cell so far, over all its runs (None when the earlier runs' are unknown)."""
+        return None if self.seconds_before is None else self.seconds_before + time.time() - self.start
+
+    def _on_step(self) -> bool:
+        total = self.total()
+        if total is not None:
+            with atomic_write(self.path, "w") as file:
+                file.write(json.dumps({"step": self.num_timesteps, "train_seconds": total}))
+        return True
+
+
 def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dict[str, Any]:
     """
     Train and evaluate one cell (in a worker: one torch thread), or go on with one that was stopped.
@@ -174,8 +219,9 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     :param settings: Run settings.
     :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``resumed_from``
         (the step a stopped cell went on from, 0 for one run in one go), ``train_seconds`` and
-        ``steps_per_second`` (of the steps trained by this call) and, with ``settings.oos``, the rows of
-        ``evaluate_oos``.
+        ``steps_per_second`` (of the steps trained by this call), ``cell_train_seconds`` and
+        ``cell_steps_per_second`` (over all the cell's runs; None when its earlier runs' time is unknown) and, with
+        ``settings.oos``, the rows of ``evaluate_oos``.
     """
     th.set_num_threads(settings.threads)
     if settings.datasets_path:
@@ -190,6 +236,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     kwargs = None if algorithm is None else algorithm[1]
     resumed_from = 0
     start = time.time()
+    clock: TrainClock | None = None  # the SB3 configurations' (the TD3+BC anchor runs in one go)
     if algorithm is None:
         from benchmarks.anchors import train_td3bc
 
@@ -233,6 +280,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
                 seed=seed,
                 **kwargs,
             )
+        clock = TrainClock.resume(folder, resumed_from, start)
         callback = NormalizedEvalCallback(
             _eval_env(dataset, eval_seed),
             dataset=dataset,
@@ -242,6 +290,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             best_model_save_path=str(folder),
             verbose=0,
             eval_seed=eval_seed,
+            callback_after_eval=clock,
         )
         if resumed_from:
             callback.load_evaluations(str(folder / "evaluations.npz"), until=resumed_from)
@@ -262,6 +311,10 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
                 }
             )
     train_seconds = time.time() - start
+    if clock is None:  # the TD3+BC anchor: one run
+        cell_seconds: float | None = train_seconds
+    else:
+        cell_seconds = None if clock.seconds_before is None else clock.seconds_before + train_seconds
     result: dict[str, Any] = {
         "dataset": dataset_id,
         "config": config,
@@ -273,6 +326,8 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         "resumed_from": resumed_from,
         "train_seconds": train_seconds,
         "steps_per_second": (settings.budget - resumed_from) / train_seconds if settings.budget > resumed_from else nan,
+        "cell_train_seconds": cell_seconds,
+        "cell_steps_per_second": None if cell_seconds is None else settings.budget / cell_seconds,
     }
     if settings.oos:
         result["oos"] = evaluate_oos(
@@ -284,6 +339,19 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             start_step=settings.oos_start_step,
         )
     return result
+
+
+def cell_speed(result: dict[str, Any]) -> tuple[float, bool]:
+    """
+    A cell's steps/s with evaluations, over all its runs where known.
+
+    :param result: The cell's result (``run_cell``).
+    :return: The steps/s, and whether they cover all its runs: False when they cover only its last (a stopped cell
+        of older code, or stopped between its model and ``TRAIN_TIME_FILE``).
+    """
+    if result.get("cell_steps_per_second") is not None:
+        return result["cell_steps_per_second"], True
+    return result["steps_per_second"], not result.get("resumed_from")
 
 
 def write_result(settings: Settings, result: dict[str, Any]) -> Path:
@@ -342,9 +410,10 @@ def run_grid(
 
     def done(result: dict[str, Any]) -> None:
         last = result["evaluations"][-1]["normalized_score"] if result["evaluations"] else float("nan")
+        speed, whole = cell_speed(result)
         print(
             f"done {result['dataset']} {result['config']} seed {result['seed']}: last score {last:.1f}, "
-            f"{result['steps_per_second']:.1f} steps/s -> {write_result(settings, result)}",
+            f"{speed:.1f} steps/s{'' if whole else ' (its last run)'} -> {write_result(settings, result)}",
             flush=True,
         )
 

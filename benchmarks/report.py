@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import machine_description, mean_std
-from benchmarks.grid import EVAL_KEYS, Settings
+from benchmarks.grid import EVAL_KEYS, Settings, cell_speed
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.oos import OOS_LEVELS, OOS_MODES
 
@@ -66,8 +66,9 @@ def _groups(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dic
 
 def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
     """
-    The scores table (last normalised score, mean ± std over seeds; the best evaluation in its own column) and,
-    for cells with OOS rows, the OOS table (:func:`oos_table`).
+    The scores table (last normalised score, mean ± std over seeds; the best evaluation in its own column; the
+    cells' steps/s with evaluations, over all their runs: :func:`~benchmarks.grid.cell_speed`) and, for cells with
+    OOS rows, the OOS table (:func:`oos_table`).
 
     :param results: Cell results.
     :return: Markdown.
@@ -76,11 +77,19 @@ def markdown_tables(results: Sequence[dict[str, Any]]) -> str:
         "| Dataset | Config | Seeds | Last score | Best score (online pick) | Steps/s |",
         "|---|---|---|---|---|---|",
     ]
+    partial = False
     for (dataset, config), group in _groups(results).items():
         last = [r["evaluations"][-1]["normalized_score"] for r in group]
         best = [max(e["normalized_score"] for e in r["evaluations"]) for r in group]
-        speed = np.mean([r["steps_per_second"] for r in group])
-        lines.append(f"| {dataset} | {config} | {len(group)} | {mean_std(last)} | {mean_std(best)} | {speed:.1f} |")
+        speeds, wholes = zip(*map(cell_speed, group), strict=True)
+        speed = f"{np.mean(speeds):.1f}" + ("" if all(wholes) else "*")
+        partial = partial or not all(wholes)
+        lines.append(f"| {dataset} | {config} | {len(group)} | {mean_std(last)} | {mean_std(best)} | {speed} |")
+    if partial:
+        lines.append(
+            "\n\\* Steps/s of the last run only, for some of the cells: they were stopped and went on without a "
+            "record of their earlier runs' time."
+        )
     oos = oos_table(results)
     return "\n".join(lines) + "\n" + (f"\n{oos}" if oos else "")
 

@@ -118,6 +118,11 @@ def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkey
 
     (alone, alone_params), (resumed, resumed_params) = outcome("alone"), outcome("stopped")
     assert alone["resumed_from"] == 0 and resumed["resumed_from"] == 20
+    assert alone["cell_train_seconds"] == alone["train_seconds"]
+    # stopped after its model, before its train_time.json: the first run's time is unknown, and the report says so
+    assert resumed["cell_train_seconds"] is None and resumed["cell_steps_per_second"] is None
+    assert grid.cell_speed(resumed) == (resumed["steps_per_second"], False)
+    assert "\\* Steps/s of the last run only" in report.markdown_tables([resumed])
     assert resumed["evaluations"] == alone["evaluations"] and len(alone["evaluations"]) == 2
     assert th.equal(resumed_params, alone_params)
 
@@ -132,6 +137,32 @@ def test_a_stopped_cell_goes_on_as_if_never_stopped(hopper_ids, tmp_path, monkey
     shutil.rmtree(cell)  # as the message says: the cell starts again
     run.main([*argv, "--out", str(tmp_path / "stopped")])
     assert json.loads((cell / common.RESULT_FILE).read_text())["resumed_from"] == 0
+
+
+def test_a_stopped_cell_counts_the_time_of_all_its_runs(hopper_ids, tmp_path, monkeypatch):
+    argv = ["--datasets", hopper_ids[0], "--configs", "rorl-k2", "--seeds", "0", "--workers", "1", *TINY]
+    argv += ["--out", str(tmp_path)]
+    write_time = grid.TrainClock._on_step
+
+    def stop_after_the_first_evaluation(self):
+        write_time(self)
+        if self.num_timesteps == 20:
+            raise Stop
+
+    with monkeypatch.context() as patch, pytest.raises(Stop):
+        patch.setattr(grid.TrainClock, "_on_step", stop_after_the_first_evaluation)
+        run.main(argv)
+    cell = next((tmp_path / "cells").rglob("seed0"))
+    first = json.loads((cell / grid.TRAIN_TIME_FILE).read_text())
+    assert first["step"] == 20 and first["train_seconds"] > 0
+    run.main(argv)
+    result = json.loads((cell / common.RESULT_FILE).read_text())
+    assert result["resumed_from"] == 20
+    assert result["cell_train_seconds"] == first["train_seconds"] + result["train_seconds"]
+    assert result["cell_steps_per_second"] == 40 / result["cell_train_seconds"]
+    assert grid.cell_speed(result) == (result["cell_steps_per_second"], True)
+    assert json.loads((cell / grid.TRAIN_TIME_FILE).read_text())["step"] == 40
+    assert "*" not in report.markdown_tables([result])
 
 
 def test_extend_takes_finished_cells_on_to_a_larger_budget(hopper_ids, tmp_path, capsys):

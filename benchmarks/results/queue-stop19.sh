@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Stop 19, for the next sessions: every cell still missing for #13 and #17, in the order they are wanted, each from
+# its last evaluation when a session ended it (a finished cell is skipped), so every session runs this same command:
+# `setsid nohup bash benchmarks/results/queue-stop19.sh >> benchmarks/results/queue-stop17.log 2>&1 &`.
+# It replaces queue-stop18.sh (which ran queue-stop17.sh first) with one script: the same cells, less the two that
+# finished, plus DASP with the residual forward model at dasp_alpha 1 (`dasp-a1-k2-res`; the critic term keeps
+# lambda 10), before the other variants: at alpha 10 the actor term's gradient is 1.2 times the critics' on the 60k
+# model and the policy stays at the data's level (43.1 against RORL's 87.4); alpha 1 brings the ratio of the
+# critics' gradient to the DASP term's to about 8, near the authors' model's 11 at their weight of 10
+# (RESULTS.md, "The DASP term's weight"). If it learns better than alpha 10, give it the seeds 1-2 after it.
+# All on the 2-core EPYC VM in fp32, one 2-thread cell at a time (nothing else beside it), K = 2, 60k steps:
+# - Hopper medium (1M transitions): RORL seed 2 and SAC-N seeds 1-2 beside seeds 0-1 in lineage-1m-stop15 (3k
+#   pretraining steps that neither uses); DASP in lineage-1m-dasp, the paper's model pretrained 30k steps;
+# - Hopper medium-expert (2M transitions, results/build_me1m-stop17.sh) in lineage-1m-me, its preset, 30k
+#   pretraining steps: the three DASP variants and RORL, seed 0, then the variants' seeds 1-2.
+set -ex
+cd /tmp/grid-wt  # a worktree of the commit, so that edits in /work/main do not reach the workers
+export MINARI_DATASETS_PATH=/work/data/minari
+common=(--budget 60000 --eval-freq 3000 --eval-episodes 5 --precision auto --workers 1 --threads 2)
+run() { /work/main/.venv/bin/python -m benchmarks.run "${common[@]}" "$@"; }
+out=/work/main/benchmarks/results
+base=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 3000 --out $out/lineage-1m-stop15)
+dasp=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 30000 --out $out/lineage-1m-dasp)
+me=(--datasets bench1m/hopper/medium-expert-v0 --pretrain-steps 30000 --out $out/lineage-1m-me)
+run --configs rorl-k2 --seeds 2 "${base[@]}"
+run --configs sacn-norm --seeds 1 2 "${base[@]}"
+run --configs dasp-a1-k2-res --seeds 0 "${dasp[@]}"
+run --configs dasp-k2-authors dasp-k2 --seeds 0 "${dasp[@]}"
+run --configs dasp-k2-res --seeds 1 2 "${dasp[@]}"
+run --configs dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2 --seeds 0 "${me[@]}"
+run --configs dasp-k2-res dasp-k2-authors dasp-k2 --seeds 1 2 "${me[@]}"
