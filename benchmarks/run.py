@@ -27,7 +27,9 @@ refused). Each evaluation's episodes are seeded by its step. ``--extend`` takes 
 ``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at
 the same paths. At the end, from every cell of the grid: ``evaluations.csv`` (every evaluation), ``oos.csv``,
 ``results.md`` (tables, with the command and the machine, naming the folder's finished cells of other commands,
-which it leaves out) and PNG plots (the ``plots`` extra).
+which it leaves out) and PNG plots (the ``plots`` extra). A run that finds every cell finished only prints the
+tables, leaving the folder's files as they are (another command's report among them); ``--report-only`` rewrites
+them for this command.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from pathlib import Path
 from benchmarks.common import config_algorithm, finished_cells
 from benchmarks.grid import Settings, cell_dir, load_results, run_grid
 from benchmarks.presets import PRESETS, make_preset
-from benchmarks.report import write_report
+from benchmarks.report import markdown_tables, write_report
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -100,10 +102,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> str:
     """
-    Run the grid, then write the CSVs, plots and ``results.md`` of its finished cells.
+    Run the grid, then write the CSVs, plots and ``results.md`` of its finished cells (when a cell ran, or with
+    ``--report-only``).
 
     :param argv: Arguments (None: ``sys.argv[1:]``).
-    :return: The markdown of ``results.md``.
+    :return: The markdown of ``results.md``, or of the tables when nothing ran and nothing was written.
     """
     args = parse_args(argv)
     settings = Settings(
@@ -122,8 +125,13 @@ def main(argv: Sequence[str] | None = None) -> str:
         threads=args.threads,
     )
     cells = [(dataset, config, seed) for dataset in args.datasets for config in args.configs for seed in args.seeds]
-    if not args.report_only:
-        run_grid(cells, settings, args.workers, args.ray, args.extend)
+    if not args.report_only and not run_grid(cells, settings, args.workers, args.ray, args.extend):
+        text = (
+            f"Nothing ran: the files under {args.out} are left as they are (--report-only rewrites them for this "
+            f"command).\n\n{markdown_tables(load_results(settings, cells))}"
+        )
+        print(text)
+        return text
     command = "python -m benchmarks.run " + shlex.join(sys.argv[1:] if argv is None else argv)
     folders = {cell_dir(settings, *cell) for cell in cells}
     others = [

@@ -61,9 +61,11 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
     assert not (out / "oos.csv").exists()
 
     capsys.readouterr()
-    run.main(argv)
-    assert "4 of 4 cells finished already, 0 to run" in capsys.readouterr().out
-    assert _results(out) == finished
+    report_written = (out / "results.md").stat().st_mtime_ns
+    text = run.main([*common, "--seeds", "0", "--configs", "sacn"])  # a narrower command, finished too
+    assert "2 of 2 cells finished already, 0 to run" in capsys.readouterr().out
+    assert text.startswith(f"Nothing ran: the files under {out} are left as they are") and "| sacn | 1 |" in text
+    assert _results(out) == finished and (out / "results.md").stat().st_mtime_ns == report_written
 
     text = run.main([*common, "--seeds", "0", "1", "--report-only"])
     assert "4 of 8 cells finished" in text and _results(out) == finished
