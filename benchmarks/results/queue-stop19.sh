@@ -13,6 +13,9 @@
 #   pretraining steps that neither uses); DASP in lineage-1m-dasp, the paper's model pretrained 30k steps;
 # - Hopper medium-expert (2M transitions, results/build_me1m-stop17.sh) in lineage-1m-me, its preset, 30k
 #   pretraining steps: the three DASP variants and RORL, seed 0, then the variants' seeds 1-2.
+# After the cells of a folder, when one finished since its last analysis (and never beside a cell): the folder's
+# report of every cell wanted there (--report-only), q_quality, and OOS-MuJoCo perturbed at step 500 (the published
+# protocol) and 200 (where policies at the data's level still run). A failed analysis is logged, not fatal.
 set -ex
 cd /tmp/grid-wt  # a worktree of the commit, so that edits in /work/main do not reach the workers
 export MINARI_DATASETS_PATH=/work/data/minari
@@ -22,10 +25,30 @@ out=/work/main/benchmarks/results
 base=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 3000 --out $out/lineage-1m-stop15)
 dasp=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 30000 --out $out/lineage-1m-dasp)
 me=(--datasets bench1m/hopper/medium-expert-v0 --pretrain-steps 30000 --out $out/lineage-1m-me)
+analyse() {  # analyse FOLDER_ARGS_NAME CONFIG...: the folder given by the array named first, its configurations
+  local -n args=$1
+  shift
+  local folder=${args[-1]} py=/work/main/.venv/bin/python
+  [ -z "$(find "$folder/cells" -name result.json -newer "$folder/q_quality-60k.md" 2>/dev/null)" ] \
+    && [ -e "$folder/q_quality-60k.md" ] && return 0
+  run --configs "$@" --seeds 0 1 2 "${args[@]}" --report-only >/dev/null || echo "analyse: report failed"
+  $py -m benchmarks.q_quality "$folder" --configs "$@" --episodes 5 --overwrite --out "$folder/q_quality-60k.md" \
+    || echo "analyse: q_quality failed"
+  for step in 500 200; do
+    $py -m benchmarks.oos_eval "$folder" --start-step $step --episodes 10 --configs "$@" --overwrite \
+      || echo "analyse: oos_eval at step $step failed"
+  done
+}
+variants=(dasp-k2-res dasp-a1-k2-res dasp-k2-authors dasp-k2)
 run --configs rorl-k2 --seeds 2 "${base[@]}"
+analyse base rorl-k2 sacn-norm
 run --configs sacn-norm --seeds 1 2 "${base[@]}"
+analyse base rorl-k2 sacn-norm
 run --configs dasp-a1-k2-res --seeds 0 "${dasp[@]}"
+analyse dasp "${variants[@]}"
 run --configs dasp-k2-authors dasp-k2 --seeds 0 "${dasp[@]}"
 run --configs dasp-k2-res --seeds 1 2 "${dasp[@]}"
+analyse dasp "${variants[@]}"
 run --configs dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2 --seeds 0 "${me[@]}"
 run --configs dasp-k2-res dasp-k2-authors dasp-k2 --seeds 1 2 "${me[@]}"
+analyse me dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2
