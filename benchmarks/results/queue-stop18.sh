@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# Replaced by queue-stop19.sh in stop 19; kept as the record of what ran until then.
 # Stop 18, for this and the next sessions: stop 17's queue (the 1M Hopper-medium cells of #13 and #17), then #17's
 # cells on the 2M Hopper medium-expert data (results/build_me1m-stop17.sh), each from its last evaluation when a
 # session ended it (a finished cell is skipped), so every session runs this same command:
