@@ -197,12 +197,13 @@ class TrainClock(BaseCallback):
             seconds_before = saved["train_seconds"] if saved["step"] == resumed_from else None
         return cls(path, seconds_before, start)
 
-    def total(self) -> float | None:
-        """Training seconds of the cell so far, over all its runs (None when the earlier runs' are unknown)."""
-        return None if self.seconds_before is None else self.seconds_before + time.time() - self.start
+    def total(self, elapsed: float) -> float | None:
+        """Training seconds of the cell, over all its runs, after ``elapsed`` seconds of this one (None when the
+        earlier runs' are unknown)."""
+        return None if self.seconds_before is None else self.seconds_before + elapsed
 
     def _on_step(self) -> bool:
-        total = self.total()
+        total = self.total(time.time() - self.start)
         if total is not None:
             with atomic_write(self.path, "w") as file:
                 file.write(json.dumps({"step": self.num_timesteps, "train_seconds": total}))
@@ -311,10 +312,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
                 }
             )
     train_seconds = time.time() - start
-    if clock is None:  # the TD3+BC anchor: one run
-        cell_seconds: float | None = train_seconds
-    else:
-        cell_seconds = None if clock.seconds_before is None else clock.seconds_before + train_seconds
+    cell_seconds = train_seconds if clock is None else clock.total(train_seconds)  # TD3+BC: one run
     result: dict[str, Any] = {
         "dataset": dataset_id,
         "config": config,
