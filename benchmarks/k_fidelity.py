@@ -52,7 +52,7 @@ BASE_TERMS = ("policy", "td")
 GRADIENTS = ("critic", "critic_perturbed", "actor", "actor_perturbed")
 
 
-def _flat_gradient(loss: th.Tensor, params: Sequence[th.Tensor], retain_graph: bool = False) -> th.Tensor:
+def flat_gradient(loss: th.Tensor, params: Sequence[th.Tensor], retain_graph: bool = False) -> th.Tensor:
     """The gradient of ``loss`` with respect to ``params``, flattened (zeros for a parameter it does not reach)."""
     grads = th.autograd.grad(loss, params, allow_unused=True, retain_graph=retain_graph)
     return th.cat([(th.zeros_like(p) if g is None else g).flatten() for p, g in zip(params, grads, strict=True)])
@@ -62,9 +62,9 @@ def _gradients(terms: LossTerms, params: Sequence[th.Tensor]) -> tuple[th.Tensor
     """The flat gradients of all the terms and of the perturbed ones alone (zeros where there are none)."""
     perturbed = [value for name, value in terms.items() if name not in BASE_TERMS]
     if not perturbed:
-        return _flat_gradient(terms.total, params), th.cat([th.zeros_like(p).flatten() for p in params])
-    perturbed_grad = _flat_gradient(th.stack(perturbed).sum(), params, retain_graph=True)
-    return _flat_gradient(terms.total, params), perturbed_grad
+        return flat_gradient(terms.total, params), th.cat([th.zeros_like(p).flatten() for p in params])
+    perturbed_grad = flat_gradient(th.stack(perturbed).sum(), params, retain_graph=True)
+    return flat_gradient(terms.total, params), perturbed_grad
 
 
 def step_gradients(model: RORL, batch_seed: int, draw_seed: int) -> tuple[dict[str, float], dict[str, th.Tensor]]:

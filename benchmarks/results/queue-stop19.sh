@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# Replaced by queue-stop20.sh in stop 20; kept as the record of what ran until then.
 # Stop 19, for the next sessions: every cell still missing for #13 and #17, in the order they are wanted, each from
 # its last evaluation when a session ended it (a finished cell is skipped), so every session runs this same command:
 # `setsid nohup bash benchmarks/results/queue-stop19.sh >> benchmarks/results/queue-stop17.log 2>&1 &`.

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Stop 20, for this and the next sessions: every cell still missing for #13 and #17, in the order they are wanted,
+# each from its last evaluation when a session ended it (a finished cell is skipped), so every session runs this same
+# command: `setsid nohup bash benchmarks/results/queue-stop20.sh >> benchmarks/results/queue-stop17.log 2>&1 &`.
+# It replaces queue-stop19.sh with the same cells in another order: DASP with the residual forward model at
+# dasp_alpha 1 (`dasp-a1-k2-res`; the critic term keeps lambda 10) now comes right after RORL seed 2 and before
+# SAC-N's seeds 1-2, because it decides #17's default weight (at alpha 10 the actor term's gradient is 1.2 times the
+# critics' and the policy stays at the data's level, 43.1 against RORL's 87.4; alpha 1 brings the critics' gradient
+# to about 8 times the DASP term's, near the authors' model's 11 at their weight of 10: RESULTS.md, "The DASP term's
+# weight"), while SAC-N's seeds 1-2 confirm a failure that seed 0 and CORL already show. If alpha 1 learns better
+# than alpha 10, give it the seeds 1-2 after it.
+# All on the 2-core EPYC VM in fp32, one 2-thread cell at a time (nothing else beside it), K = 2, 60k steps:
+# - Hopper medium (1M transitions): RORL seed 2 and SAC-N seeds 1-2 beside seeds 0-1 in lineage-1m-stop15 (3k
+#   pretraining steps that neither uses); DASP in lineage-1m-dasp, the paper's model pretrained 30k steps;
+# - Hopper medium-expert (2M transitions, results/build_me1m-stop17.sh) in lineage-1m-me, its preset, 30k
+#   pretraining steps: the three DASP variants and RORL, seed 0, then the variants' seeds 1-2.
+# After the cells of a folder, when one finished since its last analysis (and never beside a cell): the folder's
+# report of every cell wanted there (--report-only), q_quality, and OOS-MuJoCo perturbed at step 500 (the published
+# protocol) and 200 (where policies at the data's level still run), and term_scale on each finished DASP cell. A failed
+# analysis is logged, not fatal.
+set -ex
+cd /tmp/grid-wt  # a worktree of the commit, so that edits in /work/main do not reach the workers
+export MINARI_DATASETS_PATH=/work/data/minari
+common=(--budget 60000 --eval-freq 3000 --eval-episodes 5 --precision auto --workers 1 --threads 2)
+run() { /work/main/.venv/bin/python -m benchmarks.run "${common[@]}" "$@"; }
+out=/work/main/benchmarks/results
+base=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 3000 --out $out/lineage-1m-stop15)
+dasp=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 30000 --out $out/lineage-1m-dasp)
+me=(--datasets bench1m/hopper/medium-expert-v0 --pretrain-steps 30000 --out $out/lineage-1m-me)
+analyse() {  # analyse FOLDER_ARGS_NAME CONFIG...: the folder given by the array named first, its configurations
+  local -n args=$1
+  shift
+  local folder=${args[-1]} py=/work/main/.venv/bin/python
+  [ -z "$(find "$folder/cells" -name result.json -newer "$folder/q_quality-60k.md" 2>/dev/null)" ] \
+    && [ -e "$folder/q_quality-60k.md" ] && return 0
+  run --configs "$@" --seeds 0 1 2 "${args[@]}" --report-only >/dev/null || echo "analyse: report failed"
+  $py -m benchmarks.q_quality "$folder" --configs "$@" --episodes 5 --overwrite --out "$folder/q_quality-60k.md" \
+    || echo "analyse: q_quality failed"
+  for step in 500 200; do
+    $py -m benchmarks.oos_eval "$folder" --start-step $step --episodes 10 --configs "$@" --overwrite \
+      || echo "analyse: oos_eval at step $step failed"
+  done
+  local zips=() config cell
+  for config in "$@"; do
+    for cell in "$folder"/cells/*/"$config"/seed*; do
+      if [[ $config == dasp* && -e $cell/result.json ]]; then zips+=("$cell/last_model.zip"); fi
+    done
+  done
+  if [ ${#zips[@]} -gt 0 ]; then  # the DASP terms' weights on each finished DASP cell (results/term_scale.jsonl)
+    $py -m benchmarks.term_scale --dataset "${args[1]}" --models "${zips[@]}" || echo "analyse: term_scale failed"
+  fi
+}
+variants=(dasp-k2-res dasp-a1-k2-res dasp-k2-authors dasp-k2)
+run --configs rorl-k2 --seeds 2 "${base[@]}"
+analyse base rorl-k2 sacn-norm
+run --configs dasp-a1-k2-res --seeds 0 "${dasp[@]}"
+analyse dasp "${variants[@]}"
+run --configs sacn-norm --seeds 1 2 "${base[@]}"
+analyse base rorl-k2 sacn-norm
+run --configs dasp-k2-authors dasp-k2 --seeds 0 "${dasp[@]}"
+run --configs dasp-k2-res --seeds 1 2 "${dasp[@]}"
+analyse dasp "${variants[@]}"
+run --configs dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2 --seeds 0 "${me[@]}"
+run --configs dasp-k2-res dasp-k2-authors dasp-k2 --seeds 1 2 "${me[@]}"
+analyse me dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2
