@@ -2,13 +2,15 @@
 # Stop 20, for this and the next sessions: every cell still missing for #13 and #17, in the order they are wanted,
 # each from its last evaluation when a session ended it (a finished cell is skipped), so every session runs this same
 # command: `setsid nohup bash benchmarks/results/queue-stop20.sh >> benchmarks/results/queue-stop17.log 2>&1 &`.
-# It replaces queue-stop19.sh with the same cells in another order: DASP with the residual forward model at
-# dasp_alpha 1 (`dasp-a1-k2-res`; the critic term keeps lambda 10) now comes right after RORL seed 2 and before
-# SAC-N's seeds 1-2, because it decides #17's default weight (at alpha 10 the actor term's gradient is 1.2 times the
-# critics' and the policy stays at the data's level, 43.1 against RORL's 87.4; alpha 1 brings the critics' gradient
-# to about 8 times the DASP term's, near the authors' model's 11 at their weight of 10: RESULTS.md, "The DASP term's
-# weight"), while SAC-N's seeds 1-2 confirm a failure that seed 0 and CORL already show. If alpha 1 learns better
-# than alpha 10, give it the seeds 1-2 after it.
+# It replaces queue-stop19.sh with the same cells in another order: the two cells that decide #17's default come
+# right after RORL seed 2 and before SAC-N's seeds 1-2 (which confirm a failure that seed 0 and CORL already show):
+# DASP with the residual forward model at dasp_alpha 1 (`dasp-a1-k2-res`; at alpha 10 the actor term's gradient is
+# 1.2 times the critics' and the policy stays at the data's level, 43.1 against RORL's 87.4; alpha 1 brings the
+# critics' gradient to about 8 times the DASP term's, near the authors' model's 11 at their weight of 10; the critic
+# term's lambda does not move the critics at q_smooth_reg 0.0001: RESULTS.md, "The DASP term's weight"), and the
+# authors' model (`dasp-k2-authors`), the other one within 10% of its simulator row in the validity study. The
+# paper's latent model, which fails validity, comes after SAC-N. If alpha 1 learns better than alpha 10, give it
+# the seeds 1-2 after it.
 # All on the 2-core EPYC VM in fp32, one 2-thread cell at a time (nothing else beside it), K = 2, 60k steps:
 # - Hopper medium (1M transitions): RORL seed 2 and SAC-N seeds 1-2 beside seeds 0-1 in lineage-1m-stop15 (3k
 #   pretraining steps that neither uses); DASP in lineage-1m-dasp, the paper's model pretrained 30k steps;
@@ -53,11 +55,11 @@ analyse() {  # analyse FOLDER_ARGS_NAME CONFIG...: the folder given by the array
 variants=(dasp-k2-res dasp-a1-k2-res dasp-k2-authors dasp-k2)
 run --configs rorl-k2 --seeds 2 "${base[@]}"
 analyse base rorl-k2 sacn-norm
-run --configs dasp-a1-k2-res --seeds 0 "${dasp[@]}"
+run --configs dasp-a1-k2-res dasp-k2-authors --seeds 0 "${dasp[@]}"
 analyse dasp "${variants[@]}"
 run --configs sacn-norm --seeds 1 2 "${base[@]}"
 analyse base rorl-k2 sacn-norm
-run --configs dasp-k2-authors dasp-k2 --seeds 0 "${dasp[@]}"
+run --configs dasp-k2 --seeds 0 "${dasp[@]}"
 run --configs dasp-k2-res --seeds 1 2 "${dasp[@]}"
 analyse dasp "${variants[@]}"
 run --configs dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2 --seeds 0 "${me[@]}"
