@@ -11,11 +11,14 @@
 # authors' model (`dasp-k2-authors`), the other one within 10% of its simulator row in the validity study. The
 # paper's latent model, which fails validity, comes after SAC-N. If alpha 1 learns better than alpha 10, give it
 # the seeds 1-2 after it.
-# All on the 2-core EPYC VM in fp32, one 2-thread cell at a time (nothing else beside it), K = 2, 60k steps:
+# All on the 2-core EPYC VM in fp32, one 2-thread cell at a time (nothing else beside it), K = 2, 60k steps
+# unless said otherwise:
 # - Hopper medium (1M transitions): RORL seed 2 and SAC-N seeds 1-2 beside seeds 0-1 in lineage-1m-stop15 (3k
 #   pretraining steps that neither uses); DASP in lineage-1m-dasp, the paper's model pretrained 30k steps;
 # - Hopper medium-expert (2M transitions, results/build_me1m-stop17.sh) in lineage-1m-me, its preset, 30k
 #   pretraining steps: the three DASP variants and RORL, seed 0, then the variants' seeds 1-2.
+# - before the medium-expert cells, #13's K = 20 learning run: RORL at the authors' K on the 1M medium data, 30k
+#   steps (lineage-1m-k20), against the K = 2 cells' evaluations at 30k, for the CPU preset's question.
 # After the cells of a folder, when one finished since its last analysis (and never beside a cell): the folder's
 # report of every cell wanted there (--report-only), q_quality, and OOS-MuJoCo perturbed at step 500 (the published
 # protocol) and 200 (where policies at the data's level still run), and term_scale on each finished DASP cell. A failed
@@ -29,6 +32,7 @@ out=/work/main/benchmarks/results
 base=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 3000 --out $out/lineage-1m-stop15)
 dasp=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 30000 --out $out/lineage-1m-dasp)
 me=(--datasets bench1m/hopper/medium-expert-v0 --pretrain-steps 30000 --out $out/lineage-1m-me)
+k20=(--datasets bench1m/hopper/medium-v0 --budget 30000 --out $out/lineage-1m-k20)  # the later --budget wins
 analyse() {  # analyse FOLDER_ARGS_NAME CONFIG...: the folder given by the array named first, its configurations
   local -n args=$1
   shift
@@ -62,6 +66,7 @@ analyse base rorl-k2 sacn-norm
 run --configs dasp-k2 --seeds 0 "${dasp[@]}"
 run --configs dasp-k2-res --seeds 1 2 "${dasp[@]}"
 analyse dasp "${variants[@]}"
+run --configs rorl-k20 --seeds 0 "${k20[@]}"  # about 14 hours here: five sessions or so
 run --configs dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2 --seeds 0 "${me[@]}"
 run --configs dasp-k2-res dasp-k2-authors dasp-k2 --seeds 1 2 "${me[@]}"
 analyse me dasp-k2-res dasp-k2-authors dasp-k2 rorl-k2
