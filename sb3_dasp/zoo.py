@@ -173,8 +173,9 @@ class OfflineExperimentManager(ExperimentManager):
       ``eval/normalized_score`` when the dataset's metadata has ``ref_min_score`` and ``ref_max_score``, and
       saves ``last_model.zip`` next to ``best_model.zip``.
 
-    The hyperparameters must name the dataset (``dataset: mujoco/hopper/medium-v0``). During ``-optimize`` the
-    objective stays the zoo's mean evaluation return.
+    The hyperparameters must name the dataset (``dataset: mujoco/hopper/medium-v0``); ``download: false`` keeps
+    its id local (neither the model nor the evaluation callback's lookup of the reference scores downloads it).
+    During ``-optimize`` the objective stays the zoo's mean evaluation return.
     """
 
     dataset: str | None = None

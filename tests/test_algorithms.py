@@ -19,6 +19,7 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
+from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.common.precision import resolve_precision
 
 #: Tiny settings of each algorithm (two perturbations per state for the RORL terms).
@@ -177,6 +178,33 @@ def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_pa
     assert model.actor.optimizer.param_groups[0]["lr"] < 1e-3
 
 
+def test_learn_names_its_tensorboard_run_and_refuses_a_log_interval_below_one(hopper_dataset, tmp_path):
+    model = make(SACN, hopper_dataset, tensorboard_log=str(tmp_path))
+    model.learn(2)
+    model.learn(2, tb_log_name="mine")
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["SACN_1", "mine_1"]  # the class name by default
+    with pytest.raises(ValueError, match="log_interval=0 must be >= 1"):
+        model.learn(2, log_interval=0)
+
+
+def test_a_given_target_entropy_is_learned_toward(hopper_dataset):
+    """The entropy coefficient rises when the target is above the policy's entropy and falls when it is below."""
+    coefficients = {}
+    for target in (-100.0, 100.0):
+        model = make(SACN, hopper_dataset, target_entropy=target, learning_rate=1e-2)
+        assert model.target_entropy == target
+        model.learn(5)
+        coefficients[target] = model.log_ent_coef.exp().item()
+    assert coefficients[-100.0] < 1.0 < coefficients[100.0]  # SB3's learned coefficient starts at 1
+
+
+def test_adam_is_fused_unless_optimizer_kwargs_are_given(hopper_dataset):
+    model = make(SACN, hopper_dataset)
+    assert model.actor.optimizer.defaults["fused"] and model.critic.optimizer.defaults["fused"]
+    given = make(SACN, hopper_dataset, policy_kwargs=dict(net_arch=[32, 32], optimizer_kwargs=dict(eps=1e-5)))
+    assert not given.actor.optimizer.defaults["fused"] and given.actor.optimizer.defaults["eps"] == 1e-5
+
+
 @algos
 def test_save_load_round_trip(algo, hopper_dataset, tmp_path):
     model = make(algo, hopper_dataset, normalize_observations=True)
@@ -254,6 +282,8 @@ BAD_COMMON = [
     (dict(n_critics=0), "n_critics=0"),
     (dict(n_critics=3, policy_kwargs=dict(n_critics=4)), "n_critics=3 disagrees"),
     (dict(precision="fp8"), "precision='fp8'"),
+    (dict(target_entropy=float("nan")), "target_entropy=nan"),
+    (dict(policy_kwargs=dict(use_sde=True)), "policy_kwargs['use_sde']=True: gSDE is exploration noise"),
     (dict(batch_size=100_000), "batch_size=100000 is larger than dataset"),
 ]
 #: Arguments of the RORL terms each algorithm from RORL on refuses.
@@ -291,6 +321,13 @@ BAD = {
 def test_bad_arguments(algo, hopper_dataset, kwargs, match):
     with pytest.raises(ValueError, match=match.replace("(", r"\(").replace("[", r"\[")):
         algo("MlpPolicy", dataset=hopper_dataset, **{**SMALL, **kwargs})
+
+
+def test_the_policy_refuses_gsde_itself():
+    """SB3 passes use_sde to the policy; built directly with use_sde=True it refuses, as the algorithms do."""
+    space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    with pytest.raises(ValueError, match="use_sde=True: gSDE is exploration noise"):
+        OfflineSACPolicy(space, space, lambda _: 1e-3, use_sde=True)
 
 
 @algos

@@ -222,6 +222,24 @@ def test_policy_defaults_per_model(point_dataset):
     custom = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=kwargs, n_critics=2)
     assert custom.policy.dasp_model.hidden_dim == 16 and custom.policy.dasp_model.beta == 0.5
     assert custom.policy.dasp_model.optimizer.param_groups[0]["lr"] == 1e-3
+    assert custom.policy.dasp_model.normalize_states  # the default: the dataset's statistics, as the paper's
+    for dasp_model in ("paper", "authors"):
+        sized = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=dict(dasp_model=dasp_model, dasp_z_dim=3))
+        assert sized.policy.dasp_model.z_dim == 3
+
+
+def test_raw_states_as_the_authors_code_feeds_them(point_dataset):
+    """dasp_normalize_states=False: the model sees raw states (the statistics are still stored and saved)."""
+    policy_kwargs = dict(dasp_model="authors", dasp_hidden_dim=16, dasp_normalize_states=False)
+    model = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=policy_kwargs, n_critics=2)
+    dasp_model = model.policy.dasp_model
+    obs = th.as_tensor(point_dataset[0].observations[:5], dtype=th.float32)
+    assert not dasp_model.normalize_states and th.equal(dasp_model._normalize(obs), obs)
+    assert not th.equal(dasp_model.state_std, th.ones_like(dasp_model.state_std))  # stored all the same
+    policy_kwargs["dasp_normalize_states"] = True
+    normalised = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=policy_kwargs, n_critics=2)
+    expected = (obs - dasp_model.state_mean) / dasp_model.state_std
+    th.testing.assert_close(normalised.policy.dasp_model._normalize(obs), expected)
 
 
 @pytest.mark.parametrize(
@@ -230,6 +248,7 @@ def test_policy_defaults_per_model(point_dataset):
         (dict(dasp_model="vae"), "dasp_model='vae' is not one of"),
         (dict(dasp_model="authors", dasp_forward_model="residual"), "dasp_forward_model='residual' is for the paper"),
         (dict(dasp_beta=0.5), "dasp_beta=0.5 is the KL weight of the authors' model"),
+        (dict(dasp_normalize_states=False), "dasp_normalize_states=False is for the authors' model"),
     ],
 )
 def test_policy_refuses(point_dataset, policy_kwargs, match):

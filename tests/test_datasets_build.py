@@ -54,6 +54,11 @@ def all_arrays(dataset: minari.MinariDataset) -> list[np.ndarray]:
     ]
 
 
+def assert_same_data(first_id: str, second_id: str) -> None:
+    for x, y in zip(all_arrays(minari.load_dataset(first_id)), all_arrays(minari.load_dataset(second_id)), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_train_behavior(behavior: Path) -> None:
     with (behavior / "pendulum-v1-returns.csv").open() as file:
         rows = list(csv.reader(file))
@@ -103,10 +108,9 @@ def test_env_reference_scores() -> None:
 def test_collect_checkpoint_seeded(behavior: Path) -> None:
     policy = behavior / "pendulum-v1-200.zip"
     first = collect("Pendulum-v1", "local/pendulum/a-v0", policy, size=300, n_envs=2, seed=3)
-    again = collect("Pendulum-v1", "local/pendulum/b-v0", policy, size=300, n_envs=2, seed=3)
+    collect("Pendulum-v1", "local/pendulum/b-v0", policy, size=300, n_envs=2, seed=3)
     other = collect("Pendulum-v1", "local/pendulum/c-v0", policy, size=300, n_envs=2, seed=4)
-    for x, y in zip(all_arrays(first), all_arrays(again), strict=True):
-        np.testing.assert_array_equal(x, y)
+    assert_same_data("local/pendulum/a-v0", "local/pendulum/b-v0")
     assert not np.array_equal(all_arrays(first)[1], all_arrays(other)[1])
     assert first.storage.metadata.get("ref_max_score") is None  # no references known for Pendulum
 
@@ -152,14 +156,53 @@ def test_mix_subset_combine_exact() -> None:
     assert provenance["sources"] == ["local/pendulum/expert-v0", "local/pendulum/random-v0"]
 
     part = subset("local/pendulum/random-v0", "local/pendulum/part-v0", size=250, seed=1)
-    again = subset("local/pendulum/random-v0", "local/pendulum/part2-v0", size=250, seed=1)
+    subset("local/pendulum/random-v0", "local/pendulum/part2-v0", size=250, seed=1)
     assert part.total_steps == 250 and part.storage.metadata["provenance"]["seed"] == 1
-    for x, y in zip(all_arrays(part), all_arrays(again), strict=True):
-        np.testing.assert_array_equal(x, y)
+    assert_same_data("local/pendulum/part-v0", "local/pendulum/part2-v0")
 
     both = combine(["local/pendulum/random-v0", "local/pendulum/expert-v0"], "local/pendulum/both-v0")
     assert both.total_steps == 1600
     assert both.storage.metadata["provenance"]["sources"] == ["local/pendulum/random-v0", "local/pendulum/expert-v0"]
+
+
+def test_every_transform_and_its_options_from_the_command_line(behavior: Path, tmp_path: Path) -> None:
+    """The CLI's mix, subset, combine, replay, export-policy and collect --deterministic give what the Python
+    functions give with the same options, seeds included; --force replaces."""
+    checkpoint = str(behavior / "pendulum-v1-200.zip")
+    ids = {name: f"local/pendulum/{name}-v0" for name in ("random", "expert", "expert-py", "mix", "mix-py", "part")}
+    main(["collect", "Pendulum-v1", "--dataset-id", ids["random"], "--size", "300", "--n-envs", "2", "--seed", "5"])
+    expert = ["--size", "200", "--n-envs", "2", "--policy", checkpoint, "--deterministic"]
+    main(["collect", "Pendulum-v1", "--dataset-id", ids["expert"], *expert])
+    collect("Pendulum-v1", ids["expert-py"], checkpoint, size=200, n_envs=2, deterministic=True)
+    assert_same_data(ids["expert"], ids["expert-py"])
+
+    sources = ["--expert", ids["expert"], "--random", ids["random"], "--random-ratio", "0.5", "--size", "200"]
+    main(["mix", *sources, "--seed", "3", "--dataset-id", ids["mix"]])
+    mix(ids["expert"], ids["random"], ids["mix-py"], 0.5, size=200, seed=3)
+    assert_same_data(ids["mix"], ids["mix-py"])
+    assert minari.load_dataset(ids["mix"]).storage.metadata["provenance"]["seed"] == 3
+
+    main(["subset", ids["random"], "--dataset-id", ids["part"], "--size", "100", "--seed", "2"])
+    assert minari.load_dataset(ids["part"]).storage.metadata["provenance"]["seed"] == 2
+    main(["subset", ids["random"], "--dataset-id", ids["part"], "--size", "50", "--force"])
+    assert minari.load_dataset(ids["part"]).total_steps == 50
+
+    main(["combine", ids["random"], ids["expert"], "--dataset-id", "local/pendulum/both-v0"])
+    main(["combine", ids["expert"], "--dataset-id", "local/pendulum/both-v0", "--force"])
+    assert minari.load_dataset("local/pendulum/both-v0").total_steps == 200
+
+    buffer = str(behavior / "pendulum-v1-200-replay_buffer.pkl")
+    refs = ["--ref-min-score", "-1500", "--ref-max-score", "-100"]
+    main(["replay", buffer, "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/replay-v0", *refs])
+    metadata = minari.load_dataset("local/pendulum/replay-v0").storage.metadata
+    assert (metadata["ref_min_score"], metadata["ref_max_score"]) == (-1500.0, -100.0)
+
+    main(["export-policy", checkpoint, "--out", str(tmp_path / "actor.zip")])
+    obs = np.zeros((2, 3), dtype=np.float32)
+    np.testing.assert_allclose(
+        load_policy(tmp_path / "actor.zip", "Pendulum-v1").predict(obs, deterministic=True)[0],
+        load_policy(checkpoint, "Pendulum-v1").predict(obs, deterministic=True)[0],
+    )
 
 
 def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture, datasets_path: Path) -> None:

@@ -174,6 +174,34 @@ def test_penalties_of_the_paper_model(pretrained):
     assert dasp_model.clipped and dasp_model.penalty_floor is dasp_model.tau
 
 
+def test_a_given_next_state_is_scored_instead_of_the_prediction(pretrained):
+    """score / penalty of (s, a, s'): the density loss of the given s' (the simulator's, in the validity study)."""
+    data = pretrained.replay_buffer.sample(200)
+    dasp_model = pretrained.policy.dasp_model
+    obs, actions, next_obs = data.observations, data.actions, data.next_observations
+    with th.no_grad():
+        th.manual_seed(5)
+        loss = dasp_model.density_loss(obs, actions, next_obs)
+        th.manual_seed(5)
+        score = dasp_model.score(obs, actions, next_obs)
+        th.manual_seed(5)
+        penalty = dasp_model.penalty(obs, actions, next_obs)
+        th.manual_seed(5)
+        predicted = dasp_model.score(obs, actions)
+    assert th.equal(score, dasp_model.score_from_loss(loss)) and th.equal(penalty, -score)
+    assert not th.equal(score, predicted)
+
+
+def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_dataset, tmp_path):
+    model = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=50, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.pretrain_dasp(7, log_interval=3)
+    assert model.policy.dasp_model.n_updates.item() == 7 and model.policy.dasp_model.is_trained
+    with open(tmp_path / "progress.csv") as progress:
+        steps = [int(row["dasp/pretrain_steps"]) for row in csv.DictReader(progress)]
+    assert steps == [3, 6, 7]  # every log_interval steps and the last
+
+
 def test_score_needs_tau():
     with pytest.raises(RuntimeError, match="tau is not set"):
         DASPModel(2, 2).score(th.zeros(1, 2), th.zeros(1, 2))

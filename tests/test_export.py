@@ -20,7 +20,7 @@ from stable_baselines3 import SAC
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import OfflineSAC
-from sb3_dasp.export import FORMATS, ExportError, export_policy, load_model, main, metadata_path
+from sb3_dasp.export import FORMATS, DeterministicActor, ExportError, export_policy, load_model, main, metadata_path
 from tests.helpers import collect
 
 #: Tiny settings of each algorithm: two critics, hidden [32, 32], small minibatches, few perturbations.
@@ -362,3 +362,14 @@ def test_dict_observations_are_refused(tmp_path):
     model.observation_space = spaces.Dict({"image": model.observation_space})
     with pytest.raises(ExportError, match="Dict observations are not supported"):
         export_policy(model, tmp_path / "actor.pt", format="torchscript")
+
+
+def test_the_normalisation_statistics_come_together():
+    layers = dict(latent_pi=th.nn.Identity(), mu=th.nn.Linear(2, 1), action_low=-np.ones(1), action_high=np.ones(1))
+    for stats in (dict(obs_mean=np.zeros(2)), dict(obs_std=np.ones(2))):
+        with pytest.raises(ValueError, match="obs_mean and obs_std are given together or not at all"):
+            DeterministicActor((2,), (1,), **layers, **stats)
+    actor = DeterministicActor((2,), (1,), **layers, obs_mean=np.ones(2), obs_std=2 * np.ones(2))
+    plain = DeterministicActor((2,), (1,), **layers)
+    obs = th.tensor([3.0, 5.0])
+    th.testing.assert_close(actor(obs), plain((obs - 1) / 2))

@@ -12,6 +12,7 @@ from sb3_dasp.oos import (
     evaluate_oos,
     make_oos_env,
 )
+from tests.helpers import HOPPER_REFS
 
 COUNTING_ID = "OOSCounting-v0"
 
@@ -232,6 +233,16 @@ def test_evaluate_oos_push_raw_returns():
     assert pushed["mean_return"] != clean["mean_return"]
     assert pushed["perturbed_fraction"] == 1.0
     np.testing.assert_allclose(pushed["decrease"], 100 * (clean["score"] - pushed["score"]) / abs(clean["score"]))
+
+
+def test_evaluate_oos_normalises_with_the_datasets_reference_scores(hopper_dataset):
+    kwargs = dict(levels=("slight",), modes=("freeze",), n_eval_episodes=1, start_step=5)
+    rows = evaluate_oos(ZeroModel(3), "Hopper-v5", dataset=hopper_dataset, **kwargs)
+    by_id = evaluate_oos(ZeroModel(3), "Hopper-v5", dataset=hopper_dataset.id, **kwargs)
+    low, high = HOPPER_REFS["ref_min_score"], HOPPER_REFS["ref_max_score"]
+    for row, same in zip(rows, by_id, strict=True):
+        assert row["score_kind"] == "normalized" and row == same
+        np.testing.assert_allclose(row["score"], 100 * (row["mean_return"] - low) / (high - low))
 
 
 def test_evaluate_oos_bad_level_fails_before_running():

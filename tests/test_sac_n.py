@@ -113,6 +113,17 @@ def test_unreachable_remote_fails_fast(monkeypatch):
         SACN("MlpPolicy", dataset="mujoco/hopper/medium-v0")
 
 
+def test_set_dataset_downloads_only_when_asked(point_dataset, monkeypatch):
+    monkeypatch.setenv("HF_ENDPOINT", "https://127.0.0.1:1")
+    model = SACN("MlpPolicy", dataset=point_dataset, n_critics=2, batch_size=16)
+    with pytest.raises(DatasetNotFoundError, match="cannot be reached.*minari download"):
+        model.set_dataset("mujoco/hopper/medium-v0")
+    with pytest.raises(DatasetNotFoundError) as refused:
+        model.set_dataset("mujoco/hopper/medium-v0", download=False)
+    assert "cannot be reached" not in str(refused.value)  # no attempt at the remote
+    assert model.dataset_id == point_dataset.id  # the model keeps its dataset
+
+
 def test_discrete_actions_rejected():
     dataset = collect("CartPole-v1", "test/cartpole/random-v0", n_steps=50)
     with pytest.raises(ValueError, match="Discrete.*continuous Box"):

@@ -19,7 +19,7 @@ from optuna.trial import TrialState
 
 from sb3_dasp import ALGORITHMS, DASP
 from sb3_dasp.presets import apply_preset
-from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, OfflineExperimentManager, main
+from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -169,6 +169,18 @@ def manager(tmp_path: Path, algo: str = "dasp") -> OfflineExperimentManager:
     return OfflineExperimentManager(argparse.Namespace(), algo, "Hopper-v5", str(tmp_path))
 
 
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_every_sampler_gives_arguments_its_algorithm_takes(algo: str, tmp_path: Path) -> None:
+    """-optimize runs only dasp's sampler in these tests; each one's samples build its algorithm."""
+    with datasets_in(tmp_path):
+        dataset = collect("Hopper-v5", "test/hopper/sampled-v0", n_steps=100)
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+        for _ in range(3):
+            params = SAMPLERS[algo](study.ask(), 3, 1, {})
+            model = ALGORITHMS[algo]("MlpPolicy", dataset=dataset, batch_size=16, **params)
+            assert all(getattr(model, name) == value for name, value in params.items() if name != "learning_rate")
+
+
 def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
     sac_keys = {"buffer_size": 10**6, "learning_starts": 10_000, "train_freq": [1, "step"], "gradient_steps": 1,
                 "noise_type": "normal", "noise_std": 0.1, "use_sde": True}  # fmt: skip
@@ -188,6 +200,14 @@ def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
 def test_refused_hyperparams(tmp_path: Path, hyperparams: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         manager(tmp_path)._preprocess_hyperparams(hyperparams)
+
+
+def test_download_key_reaches_the_model_and_the_callback(tmp_path: Path) -> None:
+    experiment = manager(tmp_path)
+    assert experiment.download  # the default: a dataset id not stored locally is downloaded
+    kwargs, *_ = experiment._preprocess_hyperparams({"dataset": "test/hopper/refs-v0", "n_timesteps": 10,
+                                                     "download": False})  # fmt: skip
+    assert kwargs["download"] is False and experiment.download is False
 
 
 def test_preset_key_is_expanded(tmp_path: Path) -> None:

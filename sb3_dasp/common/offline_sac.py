@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
-from sb3_dasp.common.policies import MlpPolicy, OfflineActor, OfflineSACPolicy
+from sb3_dasp.common.policies import SDE_REFUSAL, MlpPolicy, OfflineActor, OfflineSACPolicy
 from sb3_dasp.common.precision import check_precision, resolve_precision
 from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_ent_coef, check_number
@@ -150,6 +150,8 @@ class OfflineSAC(SAC):
                 f"{policy_kwargs['n_critics']}: pass it once"
             )
         name = type(self).__name__
+        if policy_kwargs.get("use_sde"):  # SB3 would set it back to False without a word
+            raise ValueError(f"policy_kwargs['use_sde']={policy_kwargs['use_sde']!r}: {SDE_REFUSAL.format(name=name)}")
         if env is not None and not isinstance(env, str) and not isinstance(env.action_space, spaces.Box):
             raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
         self._dataset = None if dataset is None else resolve_dataset(dataset, download=download)

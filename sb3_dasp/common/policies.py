@@ -24,6 +24,11 @@ DEFAULT_LOG_STD_BOUNDS = (-5.0, 2.0)
 #: Initialisations of actor and critics: ``"pytorch"`` (``nn.Linear``'s default) or ``"authors"`` (the RORL and DASP
 #: code's, see :func:`init_actor_like_authors` and :func:`init_critic_like_authors`).
 WEIGHT_INITS = ("pytorch", "authors")
+#: Why gSDE is refused (``{name}``: who refuses it).
+SDE_REFUSAL = (
+    "gSDE is exploration noise for environment rollouts, which {name} never makes (it trains on the dataset); "
+    "leave use_sde out"
+)
 #: The authors' constant hidden bias and the half-widths of their uniform output layers (critics, actor heads).
 AUTHORS_HIDDEN_BIAS, AUTHORS_CRITIC_OUT_W, AUTHORS_ACTOR_OUT_W = 0.1, 3e-3, 1e-3
 
@@ -78,8 +83,6 @@ class OfflineActor(Actor):
         self.log_std_bounds = (float(log_std_bounds[0]), float(log_std_bounds[1]))
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
-        if self.use_sde:
-            return super().get_action_dist_params(obs)
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
         # without gSDE, SB3's log_std is an nn.Linear (it annotates the gSDE parameter)
         log_std = th.clamp(fp32_output(cast(nn.Module, self.log_std), latent_pi), *self.log_std_bounds)
@@ -115,8 +118,6 @@ class OfflineActor(Actor):
         return ActorSample(*self.squash(mean, log_std), mean, log_std)
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        if self.use_sde:
-            return super().action_log_prob(obs)
         mean, log_std, _ = self.get_action_dist_params(obs)
         return self.squash(mean, log_std)
 
@@ -134,9 +135,7 @@ def init_actor_like_authors(actor: OfflineActor) -> None:
             bound = 1.0 / math.sqrt(layer.out_features)
             layer.weight.uniform_(-bound, bound)
             layer.bias.fill_(AUTHORS_HIDDEN_BIAS)
-    # with gSDE the log std is a parameter of its own, which keeps SB3's initial value
-    heads = [actor.mu, actor.log_std] if isinstance(actor.log_std, nn.Linear) else [actor.mu]
-    for head in cast(list[nn.Linear], heads):
+    for head in cast(list[nn.Linear], [actor.mu, actor.log_std]):
         head.weight.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
         head.bias.uniform_(-AUTHORS_ACTOR_OUT_W, AUTHORS_ACTOR_OUT_W)
 
@@ -164,10 +163,11 @@ class OfflineSACPolicy(SACPolicy):
     :param lr_schedule: learning rate schedule (could be constant)
     :param net_arch: hidden layers of actor and critics (None: three of 256, as in the RORL and DASP code)
     :param activation_fn: activation function
-    :param use_sde: whether to use generalised state-dependent exploration
-    :param log_std_init: initial log std (gSDE only)
-    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only)
-    :param clip_mean: clip the mean output when using gSDE
+    :param use_sde: must be False (SB3 passes it): gSDE is exploration noise for environment rollouts, which
+        offline training never makes
+    :param log_std_init: initial log std (gSDE only, as in SB3: unused)
+    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused)
+    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it)
     :param features_extractor_class: features extractor (default: flatten and normalise with dataset statistics)
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255
@@ -209,6 +209,8 @@ class OfflineSACPolicy(SACPolicy):
         log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
         weight_init: str = "pytorch",
     ):
+        if use_sde:
+            raise ValueError(f"use_sde={use_sde!r}: {SDE_REFUSAL.format(name='offline training')}")
         if weight_init not in WEIGHT_INITS:
             raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
         self.weight_init = weight_init

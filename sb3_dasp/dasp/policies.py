@@ -33,10 +33,10 @@ class DASPPolicy(OfflineSACPolicy):
     :param lr_schedule: learning rate schedule (could be constant)
     :param net_arch: hidden layers of actor and critics (None: three of 256)
     :param activation_fn: activation function
-    :param use_sde: whether to use generalised state-dependent exploration
-    :param log_std_init: initial log std (gSDE only)
-    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only)
-    :param clip_mean: clip the mean output when using gSDE
+    :param use_sde: must be False (SB3 passes it): offline training makes no rollouts to explore in
+    :param log_std_init: initial log std (gSDE only, as in SB3: unused)
+    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused)
+    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it)
     :param features_extractor_class: features extractor (default: flatten and normalise with dataset statistics)
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255

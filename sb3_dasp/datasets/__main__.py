@@ -35,11 +35,11 @@ def make_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(required=True, metavar="command")
 
     cmd = commands.add_parser("train-behavior", parents=[common], help="train SB3 SAC online, checkpointing")
-    cmd.add_argument("env_id")
+    cmd.add_argument("env_id", help="Gymnasium environment id, e.g. Hopper-v5")
     cmd.add_argument("--steps", type=int, default=400_000, help="environment steps")
     cmd.add_argument("--every", type=int, default=25_000, help="steps between checkpoints")
     cmd.add_argument("--out", default="behavior", help="folder of the checkpoints and of <prefix>-returns.csv")
-    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--seed", type=int, default=0, help="seed of SAC and of the environments")
     cmd.add_argument("--learning-starts", type=int, default=10_000, help="random steps before learning")
     cmd.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic episodes per evaluation")
     cmd.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer at checkpoints")
@@ -55,7 +55,7 @@ def make_parser() -> argparse.ArgumentParser:
     cmd.set_defaults(func=lambda a: export_policy(a.checkpoint, a.out))
 
     cmd = commands.add_parser("collect", parents=[output, refs], help="roll out policies into a dataset")
-    cmd.add_argument("env_id")
+    cmd.add_argument("env_id", help="Gymnasium environment id, e.g. Hopper-v5")
     cmd.add_argument(
         "--policy",
         nargs="+",
@@ -64,7 +64,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     cmd.add_argument("--size", type=int, default=1_000_000, help="number of transitions")
     cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together")
-    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--seed", type=int, default=0, help="seed of the environments and the sampled actions")
     cmd.add_argument("--deterministic", action="store_true", help="deterministic actions (default: sampled)")
     cmd.add_argument("--chunk-steps", type=int, default=100_000, help="transitions kept in memory between writes")
     cmd.set_defaults(
@@ -88,19 +88,19 @@ def make_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--random", required=True, help="id of the random dataset")
     cmd.add_argument("--random-ratio", type=float, default=0.7, help="proportion of random transitions, in [0, 1]")
     cmd.add_argument("--size", type=int, default=1_000_000, help="number of transitions")
-    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--seed", type=int, default=0, help="seed of the episode draws")
     cmd.set_defaults(
         func=lambda a: mix(a.expert, a.random, a.dataset_id, a.random_ratio, a.size, a.seed, a.force),
     )
 
     cmd = commands.add_parser("subset", parents=[output], help="random episodes of a dataset, exact size")
-    cmd.add_argument("source_id")
+    cmd.add_argument("source_id", help="id of the dataset to draw episodes from")
     cmd.add_argument("--size", type=int, default=200_000, help="number of transitions")
-    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--seed", type=int, default=0, help="seed of the episode draws")
     cmd.set_defaults(func=lambda a: subset(a.source_id, a.dataset_id, a.size, a.seed, a.force))
 
     cmd = commands.add_parser("combine", parents=[output], help="concatenate datasets (e.g. medium-expert)")
-    cmd.add_argument("source_ids", nargs="+")
+    cmd.add_argument("source_ids", nargs="+", help="ids of the datasets, in order")
     cmd.set_defaults(func=lambda a: combine(a.source_ids, a.dataset_id, a.force))
 
     cmd = commands.add_parser("replay", parents=[output, refs], help="an SB3 replay buffer as a dataset")
@@ -113,11 +113,11 @@ def make_parser() -> argparse.ArgumentParser:
     cmd = commands.add_parser("hopper-recipe", parents=[common], help="build the Hopper-v5 benchmark datasets")
     cmd.add_argument("--behavior-dir", default="../shared/behavior", help="folder of hopper-v5-<steps>.zip")
     cmd.add_argument("--size", type=int, default=1_000_000, help="transitions of each collected level")
-    cmd.add_argument("--namespace", default="local")
-    cmd.add_argument("--seed", type=int, default=0)
-    cmd.add_argument("--random-ratios", type=float, nargs="+", default=[0.5, 0.7, 0.9])
-    cmd.add_argument("--subset-fractions", type=float, nargs="+", default=[0.2, 0.5, 0.8])
-    cmd.add_argument("--n-envs", type=int, default=16)
+    cmd.add_argument("--namespace", default="local", help="Minari namespace of the ids: <namespace>/hopper/<level>-v0")
+    cmd.add_argument("--seed", type=int, default=0, help="base seed: collections seed, seed + 1, ...; mixes seed")
+    cmd.add_argument("--random-ratios", type=float, nargs="+", default=[0.5, 0.7, 0.9], help="expert-random mixes")
+    cmd.add_argument("--subset-fractions", type=float, nargs="+", default=[0.2, 0.5, 0.8], help="medium subsets")
+    cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together during collection")
     cmd.add_argument("--force", action="store_true", help="replace existing datasets")
     cmd.set_defaults(
         func=lambda a: hopper_recipe(
