@@ -4,7 +4,7 @@ Two perturbations are available, both triggered once per episode after ``start_s
 
 - ``"freeze"`` reproduces the published OOS-MuJoCo protocol of the OSR paper's code (``sampler.py``,
   ``TrajSampler.sample`` with ``knock_level``): after 500 agent steps the environment is stepped 5 / 10 / 15 extra
-  times (slight / moderate / large) with near-zero actions and the rewards of those steps are dropped. The agent
+  times (slight / moderate / large) with zero actions and the rewards of those steps are dropped. The agent
   then acts on the observation reached after the freeze. No force is applied: the robot falls or drifts on its
   own while uncontrolled.
 - ``"push"`` is a real external force, the honest version of the paper's description ("external forces pushing the

@@ -98,8 +98,8 @@ def sample_rorl_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
 ) -> dict[str, Any]:
     """
-    Sample RORL hyperparameters: SAC-N's, the weights of the smoothing terms and the OOD penalty's start value
-    (the preset of the configuration gives the radii, K and the schedule).
+    Sample RORL hyperparameters: SAC-N's, the weights of policy smoothing and of the OOD penalty (the preset of the
+    configuration gives the radii, K, the Q-smoothing weight and the uncertainty schedule).
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused)
@@ -119,8 +119,8 @@ def sample_dasp_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
 ) -> dict[str, Any]:
     """
-    Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100: the paper's ablation range,
-    Table 5, and the authors' 10) and the score threshold ``dasp_tau``.
+    Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100, around the authors' 10, within
+    the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau``.
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused)
