@@ -19,9 +19,9 @@ GRADIENT_NORM_EPS = 1e-10
 class EDAC(SACN):
     """
     EDAC (An et al., "Uncertainty-Based Offline Reinforcement Learning with Diversified Q-Ensemble", 2021): SAC-N
-    whose critic loss adds ``eta`` times the pairwise cosine similarities of the members' action gradients, summed over
-    pairs i != j and divided by N - 1 (CORL's form),
-    ``grad_a Q_i(s, a)`` at the dataset's (s, a), which lets a small ensemble be as pessimistic as a large one.
+    whose critic loss adds ``eta`` times the pairwise cosine similarities of the members' action gradients
+    ``grad_a Q_i(s, a)`` at the dataset's (s, a), summed over pairs i != j and divided by N - 1 (CORL's form), which
+    lets a small ensemble be as pessimistic as a large one.
 
     :param policy: the policy model (``"MlpPolicy"``)
     :param env: the environment, for evaluation and spaces; None recovers it from the dataset
