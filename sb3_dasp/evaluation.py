@@ -18,6 +18,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_dasp.common.atomic import atomic_save
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.datasets import resolve_dataset
 
 DatasetLike: TypeAlias = str | MinariDataset | None
@@ -36,9 +37,12 @@ def reference_scores(
     :return: ``(ref_min_score, ref_max_score)``, or ``None`` when no dataset and no scores are given.
     """
     if (ref_min_score is None) != (ref_max_score is None):
-        raise ValueError("Give both ref_min_score and ref_max_score, or neither.")
+        raise ValueError(f"ref_min_score={ref_min_score!r} and ref_max_score={ref_max_score!r}: give both, or neither.")
     if dataset is not None and ref_min_score is not None:
-        raise ValueError("Give either a dataset or ref_min_score/ref_max_score, not both.")
+        raise ValueError(
+            f"dataset={getattr(dataset, 'id', dataset)!r} and ref_min_score={ref_min_score!r} / "
+            f"ref_max_score={ref_max_score!r}: give either a dataset or the scores, not both."
+        )
     if dataset is not None:
         resolved = resolve_dataset(dataset)
         ref_min_score = resolved.storage.metadata.get("ref_min_score")
@@ -110,6 +114,7 @@ def evaluate_normalized(
     :return: ``returns``, ``episode_lengths`` and ``normalized_scores`` (arrays), ``mean_return``, ``std_return``,
         ``mean_normalized_score`` and ``std_normalized_score`` (floats; normalised ones ``None`` without references).
     """
+    check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     episode_returns, lengths = evaluate_policy(
         model,
@@ -213,7 +218,13 @@ class NormalizedEvalCallback(EvalCallback):
         :param path: the stopped run's ``evaluations.npz``
         :param until: the step the continued model starts from
         """
+        check_number("until", until, 0, integer=True)
         with np.load(path) as saved:
+            missing = [key for key in ("timesteps", "results", "ep_lengths") if key not in saved]
+            if missing:
+                raise ValueError(
+                    f"{path} holds no {', '.join(missing)}: give the evaluations.npz an EvalCallback wrote"
+                )
             keep = saved["timesteps"] <= until
             self.evaluations_timesteps = saved["timesteps"][keep].tolist()
             self.evaluations_results = saved["results"][keep].tolist()

@@ -30,7 +30,6 @@ import json
 import os
 import pathlib
 import platform
-import secrets
 import sys
 import warnings
 from collections.abc import Sequence
@@ -45,6 +44,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_dasp import ALGORITHMS
+from sb3_dasp.common.atomic import AtomicWriteError, atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC, read_saved_data
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
 from sb3_dasp.version import __version__
@@ -103,7 +103,8 @@ class DeterministicActor(nn.Module):
     ):
         super().__init__()
         if (obs_mean is None) != (obs_std is None):
-            raise ValueError("obs_mean and obs_std are given together or not at all")
+            given, missing = ("obs_mean", "obs_std") if obs_std is None else ("obs_std", "obs_mean")
+            raise ValueError(f"{given} without {missing}: obs_mean and obs_std are given together or not at all")
         self.obs_shape = [int(n) for n in obs_shape]
         self.action_shape = [int(n) for n in action_shape]
         self.obs_rank = len(self.obs_shape)
@@ -269,7 +270,9 @@ def algorithm_of_zip(path: str | os.PathLike) -> type[OfflineSAC]:
     policy_class = data.get("policy_class")
     module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
     if module is None:
-        raise ExportError(f"{str(path)!r} has no readable policy class in its 'data'")
+        raise ExportError(
+            f"{str(path)!r} has no readable policy class in its 'data': give a zip that model.save() of sb3_dasp wrote"
+        )
     if not str(module).startswith("sb3_dasp."):
         raise ExportError(
             f"{str(path)!r} is not a model of sb3_dasp: its policy class comes from {module!r} (sb3_dasp exports "
@@ -429,24 +432,6 @@ def _import_onnx() -> Any:
     return onnx
 
 
-def _atomic_write(path: pathlib.Path, content: bytes) -> None:
-    """Write ``content`` to a temporary file beside ``path``, then move it onto ``path`` in one step.
-
-    :param path: the destination
-    :param content: the bytes
-    """
-    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        # "xb" creates a new file with the usual permissions (the umask's), unlike tempfile's private ones
-        with open(temporary, "xb") as file:
-            file.write(content)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
 def metadata_path(out: str | os.PathLike) -> pathlib.Path:
     """The path of the metadata written beside an export: ``FILE.json``.
 
@@ -490,8 +475,10 @@ def export_policy(
     content = onnx_bytes(module, metadata) if format == "onnx" else torchscript_bytes(module, metadata)
     out.parent.mkdir(parents=True, exist_ok=True)
     _refuse_existing(outputs, force)  # again: one may have appeared while the model loaded
-    _atomic_write(outputs[1], (json.dumps(metadata, indent=2) + "\n").encode())
-    _atomic_write(out, content)
+    with atomic_write(outputs[1], "w") as file:  # a failed write leaves the old file and names the cause
+        file.write(json.dumps(metadata, indent=2) + "\n")
+    with atomic_write(out) as file:
+        file.write(content)
     return metadata
 
 
@@ -521,7 +508,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = pathlib.Path(args.out) if args.out else pathlib.Path(args.model).with_suffix(FORMATS[args.format])
     try:
         metadata = export_policy(args.model, out, format=args.format, force=args.force)
-    except (ExportError, FileExistsError, FileNotFoundError, ImportError) as exc:
+    except (ExportError, FileExistsError, FileNotFoundError, ImportError, AtomicWriteError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 1
     print(f"{metadata['algorithm']} actor exported to {out} ({args.format}); metadata in {metadata_path(out)}")

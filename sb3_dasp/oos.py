@@ -24,6 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.evaluation import DatasetLike, evaluate_normalized, reference_scores
 
 OOS_LEVELS = ("slight", "moderate", "large")
@@ -249,10 +250,17 @@ def evaluate_oos(
         ``mode``, ``level``, ``score``, ``score_std``, ``score_kind`` (``"normalized"`` or ``"return"``),
         ``mean_return``, ``std_return``, ``mean_episode_length``, ``perturbed_fraction`` and ``decrease`` (%).
     """
-    for choice in levels:
-        _check_choice("level", choice, OOS_LEVELS)
-    for choice in modes:
-        _check_choice("mode", choice, OOS_MODES)
+    # every argument is checked before the first episode runs
+    for name, choices, options in (("levels", levels, OOS_LEVELS), ("modes", modes, OOS_MODES)):
+        if isinstance(choices, str):
+            raise ValueError(f"{name}={choices!r} must be a sequence of names: pass {name}=({choices!r},)")
+        for choice in choices:
+            _check_choice(name[:-1], choice, options)
+    check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
+    check_number("start_step", start_step, 1, integer=True)
+    check_number("push_steps", push_steps, 1, integer=True)
+    if "push" in modes and levels:  # a push needs the env's torso: refused now, not after the other conditions
+        make_oos_env(env_id, levels[0], "push", start_step, push_steps).close()
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     ref_min, ref_max = (None, None) if references is None else references
     conditions: list[tuple[str | None, str | None]] = [(None, None)]

@@ -272,7 +272,8 @@ def _check_budget(args: list[str]) -> None:
 
     :param args: the command's arguments
     """
-    for flag, value in itertools.pairwise(args):
+    joined = [(flag, value) for flag, eq, value in (arg.partition("=") for arg in args) if eq]  # --n-timesteps=N
+    for flag, value in [*itertools.pairwise(args), *joined]:
         if flag in ("-n", "--n-timesteps") and not (value.lstrip("-").isdigit() and int(value) > 0):
             raise SystemExit(f"{flag} {value}: the number of gradient steps must be a positive integer")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import zipfile
 from typing import Any
 
@@ -21,6 +22,7 @@ from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
 from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.common.precision import resolve_precision
+from tests.helpers import collect
 
 #: Tiny settings of each algorithm (two perturbations per state for the RORL terms).
 SMALL: dict[str, Any] = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
@@ -267,6 +269,7 @@ def test_precisions_train(algo, hopper_dataset, precision):
 BAD_COMMON = [
     (dict(policy_kwargs=dict(log_std_bounds=(2.0, -5.0))), "log_std_bounds=(2.0, -5.0"),
     (dict(policy_kwargs=dict(log_std_bounds=(float("-inf"), 2.0))), "log_std_bounds=(-inf, 2.0"),
+    (dict(policy_kwargs=dict(log_std_bounds=(-5.0, 0.0, 2.0))), "log_std_bounds=(-5.0, 0.0, 2.0) must be two numbers"),
     (dict(policy_kwargs=dict(weight_init="rlkit")), "weight_init='rlkit' is not one of"),
     (dict(batch_size=0), "batch_size=0"),
     (dict(gamma=2.0), "gamma=2.0"),
@@ -309,6 +312,11 @@ BAD = {
         (dict(dasp_tau="median"), "dasp_tau='median'"),
         (dict(dasp_tau=float("nan")), "dasp_tau=nan"),
         (dict(dasp_pretrain_steps=-5), "dasp_pretrain_steps=-5"),
+        (dict(policy_kwargs=dict(dasp_hidden_dim=0)), "dasp_hidden_dim=0 must be an integer >= 1"),
+        (dict(policy_kwargs=dict(dasp_z_dim=0)), "dasp_z_dim=0 must be an integer >= 1"),
+        (dict(policy_kwargs=dict(dasp_learning_rate=0.0)), "dasp_learning_rate=0.0 must be a number > 0"),
+        (dict(policy_kwargs=dict(dasp_model="authors", dasp_beta=-1.0)), "dasp_beta=-1.0 must be a number >= 0"),
+        (dict(dasp_tau=0.5, policy_kwargs=dict(dasp_model="authors")), "dasp_tau=0.5 is the score threshold of"),
     ],
 }
 
@@ -319,8 +327,22 @@ BAD = {
     ids=lambda value: value.__name__ if isinstance(value, type) else None,
 )
 def test_bad_arguments(algo, hopper_dataset, kwargs, match):
-    with pytest.raises(ValueError, match=match.replace("(", r"\(").replace("[", r"\[")):
+    with pytest.raises(ValueError, match=re.escape(match)):
         algo("MlpPolicy", dataset=hopper_dataset, **{**SMALL, **kwargs})
+
+
+def test_learn_refuses_a_negative_budget_and_set_dataset_a_dataset_smaller_than_a_batch(hopper_dataset):
+    model = make(SACN, hopper_dataset)
+    with pytest.raises(ValueError, match="total_timesteps=-1 must be a number >= 0"):
+        model.learn(-1)
+    with pytest.raises(ValueError, match="total_timesteps=2.5 must be a whole number of gradient steps"):
+        model.learn(2.5)
+    assert model.learn(np.int64(2)).num_timesteps == 2 and model.learn(2.0).num_timesteps == 2
+    small = collect("Hopper-v5", "test/hopper/small-v0", n_steps=20)
+    buffer = model.replay_buffer
+    with pytest.raises(ValueError, match="batch_size=32 is larger than dataset 'test/hopper/small-v0'"):
+        model.set_dataset(small)
+    assert model.replay_buffer is buffer and model.dataset_id == hopper_dataset.id  # left as it was
 
 
 def test_the_policy_refuses_gsde_itself():

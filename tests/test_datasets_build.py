@@ -5,12 +5,14 @@ from __future__ import annotations
 import csv
 import shutil
 from pathlib import Path
+from typing import Any
 
 import minari
 import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_dasp.datasets import (
     D4RL_REF_SCORES,
@@ -57,6 +59,40 @@ def all_arrays(dataset: minari.MinariDataset) -> list[np.ndarray]:
 def assert_same_data(first_id: str, second_id: str) -> None:
     for x, y in zip(all_arrays(minari.load_dataset(first_id)), all_arrays(minari.load_dataset(second_id)), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def test_train_behavior_refuses_an_earlier_run_unless_forced(
+    behavior: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(behavior, out)
+    (out / "pendulum-v1-100-actor.zip").write_bytes(b"not the run's")  # not a file the run writes: kept
+    argv = ["train-behavior", "Pendulum-v1", "--steps", "100", "--every", "100", "--out", str(out)]
+    argv += ["--learning-starts", "50", "--n-eval-episodes", "1"]
+    with pytest.raises(SystemExit) as refused:
+        main(argv)
+    assert refused.value.code == 2 and "holds an earlier Pendulum-v1 run" in capsys.readouterr().err
+    main([*argv, "--force"])
+    assert sorted(path.name for path in out.iterdir()) == [
+        "pendulum-v1-100-actor.zip",
+        "pendulum-v1-100.zip",
+        "pendulum-v1-returns.csv",
+    ]
+    with (out / "pendulum-v1-returns.csv").open() as file:
+        assert [row[0] for row in csv.reader(file)] == ["100"]  # the new run's rows only
+
+
+def test_replay_refuses_a_pickle_that_is_not_a_replay_buffer(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    save_to_pkl(tmp_path / "other.pkl", {"not": "a buffer"})
+    with pytest.raises(SystemExit) as refused:
+        main(["replay", str(tmp_path / "other.pkl"), "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/r-v0"])
+    assert refused.value.code == 2 and "holds a dict, not an SB3 ReplayBuffer" in capsys.readouterr().err
+
+
+def test_threads_below_one_are_refused(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as refused:
+        main(["collect", "Pendulum-v1", "--dataset-id", "local/pendulum/x-v0", "--threads", "0"])
+    assert refused.value.code == 2 and "--threads 0 must be at least 1" in capsys.readouterr().err
 
 
 def test_train_behavior(behavior: Path) -> None:
@@ -182,6 +218,12 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     assert_same_data(ids["mix"], ids["mix-py"])
     assert minari.load_dataset(ids["mix"]).storage.metadata["provenance"]["seed"] == 3
 
+    for ratio, name in (("0", "expert-only"), ("1", "random-only")):  # one source only
+        main(["mix", *sources, "--random-ratio", ratio, "--dataset-id", f"local/pendulum/{name}-v0"])
+        assert minari.load_dataset(f"local/pendulum/{name}-v0").total_steps == 200
+    with pytest.raises(ValueError, match="size=0 must be a positive number of transitions"):
+        mix(ids["expert"], ids["random"], "local/pendulum/none-v0", 0.5, size=0)
+
     main(["subset", ids["random"], "--dataset-id", ids["part"], "--size", "100", "--seed", "2"])
     assert minari.load_dataset(ids["part"]).storage.metadata["provenance"]["seed"] == 2
     main(["subset", ids["random"], "--dataset-id", ids["part"], "--size", "50", "--force"])
@@ -198,6 +240,10 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     assert (metadata["ref_min_score"], metadata["ref_max_score"]) == (-1500.0, -100.0)
 
     main(["export-policy", checkpoint, "--out", str(tmp_path / "actor.zip")])
+    with pytest.raises(SystemExit) as refused:
+        main(["export-policy", checkpoint, "--out", str(tmp_path / "actor.zip")])
+    assert refused.value.code == 2
+    main(["export-policy", checkpoint, "--out", str(tmp_path / "actor.zip"), "--force"])
     obs = np.zeros((2, 3), dtype=np.float32)
     np.testing.assert_allclose(
         load_policy(tmp_path / "actor.zip", "Pendulum-v1").predict(obs, deterministic=True)[0],
@@ -264,3 +310,18 @@ def test_hopper_recipe(tmp_path: Path) -> None:
     assert minari.load_dataset(ids["expert-random70"]).storage.metadata["provenance"]["n_random"] == 140
     with pytest.raises(FileExistsError):
         hopper_recipe(folder, size=200, random_ratios=[0.7], subset_fractions=[0.5], n_envs=2)
+
+
+def test_hopper_recipe_checks_its_levels_and_checkpoints_before_writing(tmp_path: Path, datasets_path: Path) -> None:
+    folder = tmp_path / "behavior"
+    folder.mkdir()
+    SAC("MlpPolicy", "Hopper-v5", buffer_size=10, seed=0).save(folder / "hopper-v5-125000.zip")
+    for steps in (25_000, 50_000, 75_000, 100_000):
+        shutil.copy(folder / "hopper-v5-125000.zip", folder / f"hopper-v5-{steps}.zip")
+    (folder / "hopper-v5-400000.zip").write_bytes(b"not a checkpoint")
+    kwargs: dict[str, Any] = dict(size=200, subset_fractions=[0.5], n_envs=2, namespace="check")
+    with pytest.raises(ValueError, match=r"give the levels .*'expert-random70', 'expert-random70'"):
+        hopper_recipe(folder, random_ratios=[0.7, 0.701], **kwargs)
+    with pytest.raises(ValueError, match="hopper-v5-400000.zip"):
+        hopper_recipe(folder, random_ratios=[0.7], **kwargs)
+    assert not (datasets_path / "check").exists()  # nothing was written

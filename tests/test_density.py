@@ -200,6 +200,11 @@ def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_data
     with open(tmp_path / "progress.csv") as progress:
         steps = [int(row["dasp/pretrain_steps"]) for row in csv.DictReader(progress)]
     assert steps == [3, 6, 7]  # every log_interval steps and the last
+    with pytest.raises(ValueError, match="n_steps=-1 must be an integer >= 0"):
+        model.pretrain_dasp(-1)
+    with pytest.raises(ValueError, match="log_interval=0 must be an integer >= 1"):
+        model.pretrain_dasp(5, log_interval=0)
+    assert model.policy.dasp_model.n_updates.item() == 7
 
 
 def test_score_needs_tau():

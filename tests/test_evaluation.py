@@ -79,8 +79,8 @@ def test_missing_reference_scores_error_names_dataset_and_fix(datasets):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"ref_min_score": 0.0}, "both"),
-        ({"ref_max_score": 1.0}, "both"),
+        ({"ref_min_score": 0.0}, "ref_min_score=0.0 and ref_max_score=None: give both, or neither"),
+        ({"ref_max_score": 1.0}, "ref_min_score=None and ref_max_score=1.0: give both, or neither"),
         ({"ref_min_score": 1.0, "ref_max_score": 1.0}, "must differ"),
     ],
 )
@@ -90,8 +90,13 @@ def test_bad_reference_scores(kwargs, match):
 
 
 def test_dataset_and_reference_scores_are_exclusive(datasets):
-    with pytest.raises(ValueError, match="not both"):
+    with pytest.raises(ValueError, match=f"dataset={datasets[0].id!r} and ref_min_score={REF_MIN!r} / .*not both"):
         reference_scores(datasets[0], REF_MIN, REF_MAX)
+
+
+def test_evaluate_normalized_refuses_zero_episodes():
+    with pytest.raises(ValueError, match="n_eval_episodes=0 must be an integer >= 1"):
+        evaluate_normalized(ConstantModel(), pendulum(), n_eval_episodes=0)
 
 
 def test_evaluate_normalized(datasets):
@@ -207,6 +212,11 @@ def test_seeded_evaluations_and_a_continued_run(datasets, tmp_path):
     left_alone = seeded("a")
     evaluate_at(left_alone, [2, 4, 6])
     continued = seeded("b")  # a fresh env, and the first run's file taken up to step 4 (its step-6 entry dropped)
+    with pytest.raises(ValueError, match="until=-1 must be an integer >= 0"):
+        continued.load_evaluations(str(tmp_path / "a" / "evaluations.npz"), until=-1)
+    np.savez(tmp_path / "other.npz", timesteps=np.arange(3))
+    with pytest.raises(ValueError, match="other.npz holds no results, ep_lengths: give the evaluations.npz"):
+        continued.load_evaluations(str(tmp_path / "other.npz"), until=4)
     continued.load_evaluations(str(tmp_path / "a" / "evaluations.npz"), until=4)
     assert continued.evaluations_timesteps == [2, 4] and len(continued.evaluations_normalized) == 2
     evaluate_at(continued, [6])

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import subprocess
 import sys
@@ -293,6 +294,19 @@ def test_cli_exports_and_refuses_to_overwrite(train, tmp_path, capsys):
     assert main([str(zip_path), "--out", str(out), "--force"]) == 0
     assert json.loads(metadata_path(out).read_text())["algorithm"] == "EDAC"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["edac.onnx", "edac.onnx.json"]  # no temporary files
+
+
+def test_a_failed_write_is_reported_and_leaves_the_old_file(train, tmp_path, capsys, monkeypatch):
+    zip_path, out = train("SACN"), tmp_path / "actor.pt"
+    out.write_bytes(b"keep me")
+
+    def disk_full(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("sb3_dasp.common.atomic.os.replace", disk_full)
+    assert main([str(zip_path), "--format", "torchscript", "--out", str(out), "--force"]) == 1
+    assert f"Could not write {metadata_path(out)}" in capsys.readouterr().err
+    assert out.read_bytes() == b"keep me" and sorted(p.name for p in tmp_path.iterdir()) == ["actor.pt"]
 
 
 def test_existing_output_is_refused_unless_forced(train, tmp_path):

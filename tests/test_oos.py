@@ -245,8 +245,25 @@ def test_evaluate_oos_normalises_with_the_datasets_reference_scores(hopper_datas
         np.testing.assert_allclose(row["score"], 100 * (row["mean_return"] - low) / (high - low))
 
 
-def test_evaluate_oos_bad_level_fails_before_running():
-    with pytest.raises(ValueError, match="'huge'"):
-        evaluate_oos(ZeroModel(3), "Hopper-v5", levels=("huge",))
-    with pytest.raises(ValueError, match="'kick'"):
-        evaluate_oos(ZeroModel(3), "Hopper-v5", modes=("kick",))
+class UncalledModel:
+    """A model whose ``predict`` must not be reached."""
+
+    def predict(self, *args, **kwargs):
+        raise AssertionError("an episode ran before the arguments were checked")
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "match"),
+    [
+        ("Hopper-v5", dict(levels=("huge",)), "'huge'"),
+        ("Hopper-v5", dict(modes=("kick",)), "'kick'"),
+        ("Hopper-v5", dict(levels="large"), r"levels='large' must be a sequence of names: pass levels=\('large',\)"),
+        ("Hopper-v5", dict(n_eval_episodes=0), "n_eval_episodes=0 must be an integer >= 1"),
+        ("Hopper-v5", dict(start_step=0), "start_step=0 must be an integer >= 1"),
+        ("Hopper-v5", dict(push_steps=0), "push_steps=0 must be an integer >= 1"),
+        (COUNTING_ID, dict(modes=("freeze", "push")), "needs a MuJoCo body named 'torso'"),
+    ],
+)
+def test_evaluate_oos_refuses_bad_arguments_before_any_episode(env_id, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        evaluate_oos(UncalledModel(), env_id, **kwargs)

@@ -124,6 +124,16 @@ def test_set_dataset_downloads_only_when_asked(point_dataset, monkeypatch):
     assert model.dataset_id == point_dataset.id  # the model keeps its dataset
 
 
+def test_load_downloads_only_when_asked(point_dataset, tmp_path, monkeypatch):
+    monkeypatch.setenv("HF_ENDPOINT", "https://127.0.0.1:1")
+    SACN("MlpPolicy", dataset=point_dataset, n_critics=2, batch_size=16).save(tmp_path / "model")
+    with pytest.raises(DatasetNotFoundError) as refused:
+        SACN.load(tmp_path / "model", dataset="mujoco/hopper/medium-v0", download=False)
+    assert "cannot be reached" not in str(refused.value)
+    with pytest.raises(DatasetNotFoundError, match="cannot be reached"):
+        SACN.load(tmp_path / "model", dataset="mujoco/hopper/medium-v0")
+
+
 def test_discrete_actions_rejected():
     dataset = collect("CartPole-v1", "test/cartpole/random-v0", n_steps=50)
     with pytest.raises(ValueError, match="Discrete.*continuous Box"):

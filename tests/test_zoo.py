@@ -225,6 +225,8 @@ def test_preset_key_is_expanded(tmp_path: Path) -> None:
 def test_nonpositive_budget_refused(budget: str) -> None:
     with pytest.raises(SystemExit, match=f"-n {budget}: the number of gradient steps must be a positive integer"):
         main(["train", "--algo", "sacn", "--env", "Hopper-v5", "-n", budget])
+    with pytest.raises(SystemExit, match=f"--n-timesteps {budget}: the number of gradient steps must be"):
+        main(["train", "--algo", "sacn", "--env", "Hopper-v5", f"--n-timesteps={budget}"])
 
 
 def test_module_entry_point_registers_the_algorithms() -> None:

@@ -212,18 +212,20 @@ class OfflineSAC(SAC):
         return [*super()._excluded_save_params(), "_dataset", "_train_stats"]
 
     def _fill_buffer(self, dataset: MinariDataset) -> None:
-        """Load the dataset into the offline buffer; a fresh model also takes its normalisation statistics."""
-        self.replay_buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)
-        if self.batch_size > self.replay_buffer.size():
+        """Load the dataset into the offline buffer, after checking that it holds a batch; a fresh model also takes
+        its normalisation statistics."""
+        if self.batch_size > dataset.total_steps:
             raise ValueError(
                 f"batch_size={self.batch_size} is larger than dataset {dataset.id!r} "
-                f"({self.replay_buffer.size()} transitions): pass a smaller batch_size"
+                f"({dataset.total_steps} transitions): pass a smaller batch_size"
             )
+        self.replay_buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)
         if self.normalize_observations and self.num_timesteps == 0:
             self.policy.set_observation_stats(*self.replay_buffer.observation_stats())
 
     def set_dataset(self, dataset: str | MinariDataset, download: bool = True) -> None:
-        """Train on this dataset (to continue training a loaded model, say).
+        """Train on this dataset (to continue training a loaded model, say). A dataset it refuses leaves the model
+        as it was.
 
         :param dataset: a Minari dataset id or a ``MinariDataset``
         :param download: download the id when it is not stored locally
@@ -231,13 +233,13 @@ class OfflineSAC(SAC):
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved)
         check_env_matches(resolved, self.observation_space, self.action_space)
+        self._fill_buffer(resolved)
         if self.env is None:
             env = recover_env(resolved)
             if env is not None:
                 self.set_env(env)
         self._dataset = resolved
         self.dataset_id = resolved.id
-        self._fill_buffer(resolved)
 
     @classmethod
     def load(
@@ -249,6 +251,7 @@ class OfflineSAC(SAC):
         print_system_info: bool = False,
         force_reset: bool = True,
         dataset: str | MinariDataset | None = None,
+        download: bool = True,
         **kwargs: Any,
     ) -> SelfOfflineSAC:
         """Load a saved model; with ``dataset`` it can continue training on it.
@@ -260,13 +263,14 @@ class OfflineSAC(SAC):
         :param print_system_info: print the system info of the saving and the loading machine
         :param force_reset: reset the env before training
         :param dataset: a Minari dataset id or ``MinariDataset`` to continue training on (None: predict only)
+        :param download: download a dataset id that is not stored locally
         :param kwargs: attributes to change on load
         :return: the model
         """
         cls._check_zip(path)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if dataset is not None:
-            model.set_dataset(dataset)
+            model.set_dataset(dataset, download=download)
         return model
 
     @classmethod
@@ -332,7 +336,8 @@ class OfflineSAC(SAC):
         continues (``reset_num_timesteps=False``) draws from them again, so a run saved by a callback, stopped and
         continued gives the same parameters as the same run left alone, on the same machine.
 
-        :param total_timesteps: number of gradient steps
+        :param total_timesteps: number of gradient steps (0: only what comes before them, the DASP model's
+            pretraining)
         :param callback: callback(s) called after every gradient step
         :param log_interval: gradient steps between two logger dumps (None: no dumps)
         :param tb_log_name: name of the tensorboard run (None: the algorithm's class name)
@@ -347,6 +352,10 @@ class OfflineSAC(SAC):
             )
         if log_interval is not None and log_interval < 1:
             raise ValueError(f"log_interval={log_interval} must be >= 1 (or None for no logger dumps)")
+        check_number("total_timesteps", total_timesteps, 0)
+        if total_timesteps != int(total_timesteps):  # 1e6 is a budget, 2.5 is not
+            raise ValueError(f"total_timesteps={total_timesteps!r} must be a whole number of gradient steps")
+        total_timesteps = int(total_timesteps)
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )

@@ -214,7 +214,10 @@ class OfflineSACPolicy(SACPolicy):
         if weight_init not in WEIGHT_INITS:
             raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
         self.weight_init = weight_init
-        low, high = (float(bound) for bound in log_std_bounds)
+        try:
+            low, high = (float(bound) for bound in log_std_bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"log_std_bounds={log_std_bounds!r} must be two numbers (min, max)") from None
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"log_std_bounds={log_std_bounds!r} must be two finite numbers (min, max) with min < max")
         self.log_std_bounds = (low, high)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 
@@ -26,7 +27,7 @@ def check_number(
     :raises ValueError: naming the argument, its value and the allowed range
     """
     kind = "an integer" if integer else "a number"
-    numeric = isinstance(value, int) if integer else isinstance(value, (int, float))
+    numeric = isinstance(value, numbers.Integral) if integer else isinstance(value, numbers.Real)
     if isinstance(value, bool) or not numeric or not math.isfinite(value):
         raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
     if (low is not None and (value < low or (low_open and value == low))) or (high is not None and value > high):

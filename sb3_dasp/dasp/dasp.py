@@ -116,6 +116,11 @@ class DASP(RORL):
                 raise ValueError(
                     f"dasp_tau={dasp_tau!r} must be a finite number (nats per state dimension) or 'auto'"
                 ) from None
+            if (kwargs.get("policy_kwargs") or {}).get("dasp_model") == "authors":
+                raise ValueError(
+                    f"dasp_tau={dasp_tau!r} is the score threshold of the paper's DASP model: the authors' model "
+                    "has none (leave dasp_tau at 'auto')"
+                )
         self.dasp_alpha, self.dasp_critic_lambda = dasp_alpha, dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune
         super().__init__(policy, env, dataset, **kwargs)
@@ -171,6 +176,8 @@ class DASP(RORL):
         if self.replay_buffer is None:
             raise ValueError("This model has no dataset: pass dataset=... to DASP(...) or set_dataset()")
         n_steps = self.pretrain_steps if n_steps is None else n_steps
+        check_number("n_steps", n_steps, 0, integer=True)
+        check_number("log_interval", log_interval, 1, integer=True)
         if not hasattr(self, "_logger"):  # called on its own, before any learn()
             self.set_logger(configure_logger(self.verbose, self.tensorboard_log, "DASP_pretrain"))
         model = self.policy.dasp_model

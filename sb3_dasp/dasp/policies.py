@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_dasp.common.policies import DEFAULT_LOG_STD_BOUNDS, NormalizedFlattenExtractor, OfflineSACPolicy
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.dasp.density import AUTHORS_BETA, DASP_MODELS, AuthorsDASPModel, BaseDASPModel, DASPModel
 
 #: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
@@ -101,6 +102,14 @@ class DASPPolicy(OfflineSACPolicy):
             raise ValueError(f"dasp_beta={dasp_beta} is the KL weight of the authors' model: pass dasp_model='authors'")
         if dasp_model == "paper" and not dasp_normalize_states:
             raise ValueError("dasp_normalize_states=False is for the authors' model: the paper's always normalises")
+        # checked here, under the names users pass (the DASP models check them again as hidden_dim, ...)
+        for name, value in (("dasp_hidden_dim", dasp_hidden_dim), ("dasp_z_dim", dasp_z_dim)):
+            if value is not None:
+                check_number(name, value, 1, integer=True)
+        if dasp_learning_rate is not None:
+            check_number("dasp_learning_rate", dasp_learning_rate, 0.0, low_open=True)
+        if dasp_beta is not None:
+            check_number("dasp_beta", dasp_beta, 0.0)
         # the variant's defaults fill in what is not given, so the saved constructor parameters are explicit
         self.dasp_model_kind = dasp_model
         self.dasp_hidden_dim = DEFAULT_HIDDEN_DIM[dasp_model] if dasp_hidden_dim is None else dasp_hidden_dim

@@ -43,16 +43,26 @@ def make_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--learning-starts", type=int, default=10_000, help="random steps before learning")
     cmd.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic episodes per evaluation")
     cmd.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer at checkpoints")
+    cmd.add_argument("--force", action="store_true", help="replace an earlier run of this environment in --out")
     cmd.set_defaults(
         func=lambda a: train_behavior(
-            a.env_id, a.steps, a.every, a.out, a.seed, a.learning_starts, a.n_eval_episodes, a.save_replay_buffer
+            a.env_id,
+            a.steps,
+            a.every,
+            a.out,
+            a.seed,
+            a.learning_starts,
+            a.n_eval_episodes,
+            a.save_replay_buffer,
+            force=a.force,
         )
     )
 
     cmd = commands.add_parser("export-policy", parents=[common], help="save the actor of a SAC checkpoint alone")
     cmd.add_argument("checkpoint", help="SB3 SAC model zip")
     cmd.add_argument("--out", required=True, help="actor file to write (.zip)")
-    cmd.set_defaults(func=lambda a: export_policy(a.checkpoint, a.out))
+    cmd.add_argument("--force", action="store_true", help="replace an existing --out file")
+    cmd.set_defaults(func=lambda a: export_policy(a.checkpoint, a.out, a.force))
 
     cmd = commands.add_parser("collect", parents=[output, refs], help="roll out policies into a dataset")
     cmd.add_argument("env_id", help="Gymnasium environment id, e.g. Hopper-v5")
@@ -147,6 +157,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     """
     parser = make_parser()
     args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.exit(2, f"error: --threads {args.threads} must be at least 1\n")
     th.set_num_threads(args.threads)
     logging.basicConfig(format="%(levelname)s: %(message)s")
     try:

@@ -8,6 +8,7 @@ level shipped with the package (``sb3_dasp/data``) or ``"random"`` (:func:`load_
 from __future__ import annotations
 
 import csv
+import re
 import time
 import zipfile
 from pathlib import Path
@@ -113,6 +114,7 @@ def train_behavior(
     n_eval_episodes: int = 10,
     save_replay_buffer: bool = False,
     verbose: int = 1,
+    force: bool = False,
 ) -> Path:
     """
     Train SB3 SAC online, saving a checkpoint and its evaluated return every ``every`` steps.
@@ -126,17 +128,31 @@ def train_behavior(
     :param n_eval_episodes: Number of deterministic evaluation episodes per checkpoint.
     :param save_replay_buffer: Also save the replay buffer at each checkpoint.
     :param verbose: Verbosity level.
+    :param force: Remove an earlier run's checkpoints and returns CSV of this environment in ``out_dir`` first
+        (without it they are refused: the run would overwrite some and mix its returns with theirs).
     :return: Path of the returns CSV.
     """
     check_env_id(env_id)
     if every <= 0 or steps < every:
         raise ValueError(f"--every {every} must be positive and at most --steps {steps}.")
+    if n_eval_episodes < 1:
+        raise ValueError(f"--n-eval-episodes {n_eval_episodes} must be at least 1.")
     out = Path(out_dir)
+    prefix = checkpoint_prefix(env_id)
+    written = re.compile(rf"{re.escape(prefix)}-(\d+\.zip|\d+-replay_buffer\.pkl|returns\.csv)")  # what a run writes
+    earlier = sorted(path for path in out.glob(f"{prefix}-*") if written.fullmatch(path.name))
+    if earlier and not force:
+        raise FileExistsError(
+            f"{out} holds an earlier {env_id} run ({earlier[0].name}, ... {len(earlier)} files): pass --force to "
+            "replace it, or another --out."
+        )
+    for path in earlier:
+        path.unlink()
     out.mkdir(parents=True, exist_ok=True)
     callback = CheckpointEvalCallback(
         every,
         out,
-        checkpoint_prefix(env_id),
+        prefix,
         make_vec_env(env_id, n_envs=1, seed=seed + 1),
         n_eval_episodes=n_eval_episodes,
         save_replay_buffer=save_replay_buffer,
@@ -147,7 +163,7 @@ def train_behavior(
     return callback.csv_path
 
 
-def export_policy(checkpoint: str | Path, out_path: str | Path) -> Path:
+def export_policy(checkpoint: str | Path, out_path: str | Path, force: bool = False) -> Path:
     """
     Save the actor of an SB3 SAC checkpoint alone (weights and constructor arguments, no critic nor optimizer).
 
@@ -156,9 +172,12 @@ def export_policy(checkpoint: str | Path, out_path: str | Path) -> Path:
 
     :param checkpoint: Path of an SB3 SAC model zip.
     :param out_path: Path of the actor file to write (``.zip``).
+    :param force: Replace an existing file at ``out_path``.
     :return: ``out_path``.
     """
     out = Path(out_path)
+    if out.exists() and not force:
+        raise FileExistsError(f"{out} exists: pass --force to replace it, or another --out.")
     # SB3 annotates BaseModel.save(path: str), but th.save, which it calls, takes the file object as well
     atomic_save(out, SAC.load(checkpoint, device="cpu").actor.save)  # type: ignore[arg-type]
     return out
@@ -197,7 +216,13 @@ def load_policy(policy: PolicyLike, env_id: str = "Hopper-v5") -> SAC | Actor | 
         )
     with path.open("rb") as file:  # an SB3 model zip has a "data" member, a torch file (the actor) does not
         is_model = zipfile.is_zipfile(file) and "data" in zipfile.ZipFile(file).namelist()
-    model = SAC.load(path, device="cpu") if is_model else Actor.load(str(path), device="cpu")
+    try:
+        model = SAC.load(path, device="cpu") if is_model else Actor.load(str(path), device="cpu")
+    except Exception as error:  # a damaged zip, or a file of another kind: torch and SB3 raise many types
+        raise ValueError(
+            f"Policy {path} is neither an SB3 SAC model zip nor an actor file ({type(error).__name__}: {error}): "
+            "give a train-behavior checkpoint or an export-policy file."
+        ) from None
     env = gym.make(env_id)
     for name in ("observation_space", "action_space"):
         if getattr(model, name) != getattr(env, name):

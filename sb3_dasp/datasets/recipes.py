@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sb3_dasp.datasets.behavior import load_policy
 from sb3_dasp.datasets.publish import check_new_dataset_id
 from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, mix, replay, subset
@@ -76,14 +77,25 @@ def hopper_recipe(
             f"Random ratios {bad_ratios} must lie in [0, 1], subset fractions {bad_fractions} in (0, 1] and "
             f"size={size} must be at least {len(replay_steps)}."
         )
-    ids = {
-        level: f"{namespace}/hopper/{level}-v0"
-        for level in ["random", "medium", "expert", "medium-expert", "medium-replay"]
-        + [f"expert-random{round(100 * ratio)}" for ratio in random_ratios]
-        + [f"medium-{round(fraction * size)}" for fraction in subset_fractions]
-    }
+    levels = [
+        "random",
+        "medium",
+        "expert",
+        "medium-expert",
+        "medium-replay",
+        *(f"expert-random{round(100 * ratio)}" for ratio in random_ratios),
+        *(f"medium-{round(fraction * size)}" for fraction in subset_fractions),
+    ]
+    if len(set(levels)) < len(levels) or "medium-0" in levels:
+        raise ValueError(
+            f"Random ratios {list(random_ratios)} and subset fractions {list(subset_fractions)} of size={size} give "
+            f"the levels {levels}: give ratios apart by at least 0.01 and fractions of distinct, non-zero sizes."
+        )
+    ids = {level: f"{namespace}/hopper/{level}-v0" for level in levels}
     for dataset_id in ids.values():
         check_new_dataset_id(dataset_id, force)
+    for path in needed:  # each checkpoint loads and fits Hopper-v5 before the first dataset is written
+        load_policy(path, "Hopper-v5")
 
     common: dict[str, Any] = {"n_envs": n_envs, "force": force}
     collect("Hopper-v5", ids["random"], "random", size=size, seed=seed, **common)

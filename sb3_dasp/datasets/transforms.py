@@ -40,6 +40,8 @@ def take_transitions(dataset: MinariDataset, n_transitions: int, seed: int = 0) 
     """
     order = np.random.default_rng(seed).permutation(dataset.episode_indices)
     left = n_transitions
+    if left == 0:  # a mix of one source only
+        return
     for episode in dataset.iterate_episodes(order):
         n = min(len(episode), left)
         truncations = np.array(episode.truncations[:n])
@@ -102,6 +104,8 @@ def mix(
             f"random_ratio={random_ratio} is outside [0, 1]: give the proportion of transitions drawn from the "
             "random dataset, e.g. --random-ratio 0.7."
         )
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f"size={size!r} must be a positive number of transitions, e.g. --size 1000000.")
     check_new_dataset_id(dataset_id, force, [expert_id, random_id])
     expert, random = resolve_dataset(expert_id, download=False), resolve_dataset(random_id, download=False)
     n_random = round(random_ratio * size)
@@ -209,7 +213,10 @@ def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
     :return: An iterator over the episodes.
     """
     if buffer.n_envs != 1 or buffer.optimize_memory_usage:
-        raise ValueError("Only a replay buffer of one environment without optimize_memory_usage can be split.")
+        raise ValueError(
+            f"The replay buffer has n_envs={buffer.n_envs} and optimize_memory_usage={buffer.optimize_memory_usage}: "
+            "only one of one environment without optimize_memory_usage can be split (train-behavior saves such)."
+        )
     order = np.arange(buffer.size())
     if buffer.full:
         order = (order + buffer.pos) % buffer.buffer_size
@@ -258,6 +265,11 @@ def replay(
     check_new_dataset_id(dataset_id, force)
     ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
     buffer = load_from_pkl(buffer_path)
+    if not isinstance(buffer, ReplayBuffer):
+        raise ValueError(
+            f"{buffer_path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer: give a file that "
+            "train-behavior --save-replay-buffer wrote."
+        )
     env = gym.make(env_id)
     if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
         raise ValueError(
