@@ -212,14 +212,15 @@ class OfflineSAC(SAC):
         return [*super()._excluded_save_params(), "_dataset", "_train_stats"]
 
     def _fill_buffer(self, dataset: MinariDataset) -> None:
-        """Load the dataset into the offline buffer, after checking that it holds a batch; a fresh model also takes
-        its normalisation statistics."""
-        if self.batch_size > dataset.total_steps:
+        """Load the dataset into the offline buffer (a refused one leaves the buffer as it was); a fresh model also
+        takes its normalisation statistics."""
+        buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)  # refuses empty or non-finite data
+        if self.batch_size > buffer.size():
             raise ValueError(
                 f"batch_size={self.batch_size} is larger than dataset {dataset.id!r} "
-                f"({dataset.total_steps} transitions): pass a smaller batch_size"
+                f"({buffer.size()} transitions): pass a smaller batch_size"
             )
-        self.replay_buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)
+        self.replay_buffer = buffer
         if self.normalize_observations and self.num_timesteps == 0:
             self.policy.set_observation_stats(*self.replay_buffer.observation_stats())
 
