@@ -95,10 +95,8 @@ class OOSWrapper(gym.Wrapper):
         super().__init__(env)
         _check_choice("level", level, OOS_LEVELS)
         _check_choice("mode", mode, OOS_MODES)
-        if start_step < 1:
-            raise ValueError(f"start_step must be at least 1, got {start_step}.")
-        if push_steps < 1:
-            raise ValueError(f"push_steps must be at least 1, got {push_steps}.")
+        check_number("start_step", start_step, 1, integer=True)
+        check_number("push_steps", push_steps, 1, integer=True)
         self.level = level
         self.mode = mode
         self.start_step = start_step
@@ -250,28 +248,26 @@ def evaluate_oos(
         ``mode``, ``level``, ``score``, ``score_std``, ``score_kind`` (``"normalized"`` or ``"return"``),
         ``mean_return``, ``std_return``, ``mean_episode_length``, ``perturbed_fraction`` and ``decrease`` (%).
     """
-    # every argument is checked before the first episode runs
     for name, choices, options in (("levels", levels, OOS_LEVELS), ("modes", modes, OOS_MODES)):
-        if isinstance(choices, str):
+        if isinstance(choices, str):  # it would be read one letter at a time
             raise ValueError(f"{name}={choices!r} must be a sequence of names: pass {name}=({choices!r},)")
-        for choice in choices:
+        for choice in choices:  # also when the other list is empty and no wrapper is made
             _check_choice(name[:-1], choice, options)
-    check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
-    check_number("start_step", start_step, 1, integer=True)
-    check_number("push_steps", push_steps, 1, integer=True)
-    if "push" in modes and levels:  # a push needs the env's torso: refused now, not after the other conditions
-        make_oos_env(env_id, levels[0], "push", start_step, push_steps).close()
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     ref_min, ref_max = (None, None) if references is None else references
     conditions: list[tuple[str | None, str | None]] = [(None, None)]
     conditions += [(mode, level) for mode in modes for level in levels]
+    # every condition's env first: its wrapper checks level, mode, steps and the torso before any episode runs
+    envs = [
+        Monitor(
+            gym.make(env_id)
+            if mode is None or level is None
+            else make_oos_env(env_id, level, mode, start_step, push_steps)
+        )
+        for mode, level in conditions
+    ]
     rows: list[dict[str, Any]] = []
-    for mode, level in conditions:
-        env: gym.Env
-        if mode is None or level is None:
-            env = Monitor(gym.make(env_id))
-        else:
-            env = Monitor(make_oos_env(env_id, level, mode, start_step, push_steps))
+    for (mode, level), env in zip(conditions, envs, strict=True):
         # mypy infers no type for a lambda with a default argument (which binds this iteration's env)
         vec_env = DummyVecEnv([lambda env=env: env])  # type: ignore[misc]
         vec_env.seed(seed)
