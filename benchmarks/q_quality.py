@@ -41,6 +41,7 @@ from benchmarks.common import (
     mean_std,
     refuse_overwrite,
 )
+from sb3_dasp.common.actions import scale_actions
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.datasets import resolve_dataset
@@ -67,7 +68,8 @@ def discounted_returns(rewards: np.ndarray, terminated: bool, gamma: float) -> n
 
 
 def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Observations, actions and discounted returns-to-go of the transitions whose return-to-go is within 1%.
+    """Observations, actions (in the critics' [-1, 1] scale) and discounted returns-to-go of the transitions whose
+    return-to-go is within 1%.
 
     :param dataset: the Minari dataset
     :param gamma: discount factor
@@ -77,7 +79,7 @@ def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarr
     for episode in dataset.iterate_episodes():
         kept = discounted_returns(np.asarray(episode.rewards, dtype=np.float64), bool(episode.terminations[-1]), gamma)
         observations.append(episode.observations[: len(kept)])
-        actions.append(episode.actions[: len(kept)])
+        actions.append(scale_actions(np.asarray(episode.actions[: len(kept)]), dataset.action_space))
         returns.append(kept)
     return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
 

@@ -15,12 +15,15 @@ import pytest
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
-from sb3_dasp.common.policies import OfflineSACPolicy
+from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineActor, OfflineSACPolicy
 from sb3_dasp.common.precision import resolve_precision
 from tests.helpers import collect
 
@@ -73,6 +76,8 @@ def test_log_std_is_clamped_to_its_bounds_and_they_are_saved(algo, hopper_datase
     assert loaded.policy.actor.log_std_bounds == (-1.0, 0.5)
     _, log_std, _ = loaded.policy.actor.get_action_dist_params(obs)
     assert th.all(log_std == 0.5)
+    model.policy.actor.save(tmp_path / "actor.pth")  # SB3's policy-only save: the bounds are a constructor argument
+    assert OfflineActor.load(tmp_path / "actor.pth").log_std_bounds == (-1.0, 0.5)
 
 
 @algos
@@ -164,6 +169,20 @@ def test_a_stopped_run_continues_as_if_never_stopped(algo, hopper_dataset, tmp_p
     assert resumed._random_states is None and fresh._random_states is None and model._random_states is None
 
 
+def test_a_seed_set_after_load_replaces_the_saved_streams(hopper_dataset, tmp_path):
+    model = make(RORL, hopper_dataset)
+    model.learn(5)
+    model.save(tmp_path / "model")
+    runs = {}
+    for name, seed in (("saved", None), ("seed 7", 7), ("seed 7 again", 7)):
+        loaded = RORL.load(tmp_path / "model", dataset=hopper_dataset)
+        if seed is not None:
+            loaded.set_random_seed(seed)
+        loaded.learn(5, reset_num_timesteps=False)
+        runs[name] = flat_params(loaded.policy)
+    assert th.equal(runs["seed 7"], runs["seed 7 again"]) and not th.equal(runs["seed 7"], runs["saved"])
+
+
 @algos
 def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_path):
     model = make(algo, hopper_dataset, learning_rate=LinearSchedule(1e-3, 1e-4, 1.0))
@@ -177,7 +196,8 @@ def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_pa
         columns = set(next(csv.reader(progress)))
     assert {"train/critic_loss", "train/actor_loss", "train/td_loss", "train/policy_loss", "time/fps"} <= columns
     assert list(tmp_path.glob("log/events.out.tfevents*"))
-    assert model.actor.optimizer.param_groups[0]["lr"] < 1e-3
+    # as in SB3's off-policy loop, the last step trains at the schedule's end value (progress remaining 0)
+    assert model.actor.optimizer.param_groups[0]["lr"] == pytest.approx(1e-4)
 
 
 def test_learn_names_its_tensorboard_run_and_refuses_a_log_interval_below_one(hopper_dataset, tmp_path):
@@ -345,6 +365,55 @@ def test_learn_refuses_a_negative_budget_and_set_dataset_a_dataset_smaller_than_
     assert model.replay_buffer is buffer and model.dataset_id == hopper_dataset.id  # left as it was
 
 
+def test_several_envs_and_vecnormalize_are_refused(hopper_dataset, tmp_path):
+    several = make_vec_env("Hopper-v5", n_envs=2)
+    with pytest.raises(ValueError, match="pass one env, not 2"):
+        make(SACN, hopper_dataset, env=several)
+    normalized = VecNormalize(make_vec_env("Hopper-v5"))
+    with pytest.raises(ValueError, match="VecNormalize statistics would never be updated"):
+        make(SACN, hopper_dataset, env=normalized)
+    model = make(SACN, hopper_dataset)
+    with pytest.raises(ValueError, match="VecNormalize statistics would never be updated"):
+        model.set_env(normalized)
+    model.save(tmp_path / "model")
+    with pytest.raises(ValueError, match="pass one env, not 2"):
+        SACN.load(tmp_path / "model", env=several)
+    model.set_env(make_vec_env("Hopper-v5"))  # one plain env is taken
+
+
+def test_replay_buffer_files_are_refused_for_the_dataset(hopper_dataset, tmp_path):
+    model = make(SACN, hopper_dataset)
+    with pytest.raises(NotImplementedError, match="the zip records its id \\('test/hopper/random-v0'\\)"):
+        model.save_replay_buffer(tmp_path / "buffer.pkl")
+    with pytest.raises(NotImplementedError, match="python -m sb3_dasp.datasets replay"):
+        model.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert not (tmp_path / "buffer.pkl").exists()
+
+
+def test_normalize_observations_needs_the_normalising_extractor(hopper_dataset):
+    with pytest.raises(ValueError, match="features_extractor_class'\\]=FlattenExtractor: only a NormalizedFlatten"):
+        make(
+            SACN,
+            hopper_dataset,
+            normalize_observations=True,
+            policy_kwargs=dict(features_extractor_class=FlattenExtractor),
+        )
+
+    class Mine(NormalizedFlattenExtractor):
+        pass
+
+    model = make(SACN, hopper_dataset, normalize_observations=True, policy_kwargs=dict(features_extractor_class=Mine))
+    np.testing.assert_allclose(
+        model.actor.features_extractor.obs_std.numpy(), model.replay_buffer.observation_stats()[1]
+    )
+    make(SACN, hopper_dataset, policy_kwargs=dict(features_extractor_class=FlattenExtractor))  # without: allowed
+
+
+def test_other_policy_names_get_a_hint(hopper_dataset):
+    with pytest.raises(ValueError, match="Policy 'MultiInputPolicy' unknown: SACN has MlpPolicy \\(flat Box"):
+        SACN("MultiInputPolicy", dataset=hopper_dataset)
+
+
 def test_the_policy_refuses_gsde_itself():
     """SB3 passes use_sde to the policy; built directly with use_sde=True it refuses, as the algorithms do."""
     space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -386,6 +455,8 @@ def test_other_zips_are_refused(algo, hopper_dataset, tmp_path):
         algo.load(tmp_path / "junk.zip")
     with pytest.raises(FileNotFoundError, match="absent.zip"):
         algo.load(tmp_path / "absent")
+    make(algo, hopper_dataset).save(tmp_path / "model.v2")  # SB3 saves model.v2.zip and loads it as model.v2
+    assert type(algo.load(tmp_path / "model.v2")) is algo
 
 
 def test_interrupted_save_keeps_the_old_zip(hopper_dataset, tmp_path, monkeypatch):

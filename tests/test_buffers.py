@@ -10,6 +10,7 @@ import torch as th
 from minari.data_collector import EpisodeBuffer
 
 from sb3_dasp.common.buffers import OfflineReplayBuffer
+from tests.helpers import collect
 
 
 def test_buffer_holds_transitions_as_float32(hopper_dataset):
@@ -22,6 +23,7 @@ def test_buffer_holds_transitions_as_float32(hopper_dataset):
         np.testing.assert_allclose(buffer.observations[pos : pos + n, 0], episode.observations[:-1], rtol=1e-6)
         np.testing.assert_allclose(buffer.next_observations[pos : pos + n, 0], episode.observations[1:], rtol=1e-6)
         np.testing.assert_array_equal(buffer.dones[pos : pos + n, 0], episode.terminations)
+        np.testing.assert_array_equal(buffer.actions[pos : pos + n, 0], episode.actions)  # bounds [-1, 1]: as stored
         pos += n
     samples = buffer.sample(16)
     assert samples.observations.shape == (16, 11) and samples.observations.dtype == th.float32
@@ -92,3 +94,18 @@ def test_dones_come_from_terminations_only():
     buffer = OfflineReplayBuffer.from_dataset(dataset)
     np.testing.assert_array_equal(buffer.dones[:, 0], [0, 0, 1, 0, 0, 0])  # the truncated episode bootstraps
     np.testing.assert_array_equal(buffer.next_observations[:, 0, 0], [1, 2, 3, 1, 2, 3])
+
+
+def test_actions_are_scaled_to_the_tanh_actors_range():
+    """As SB3's off-policy buffers: actions in [low, high] are stored in [-1, 1], where the actor acts."""
+    dataset = collect("ToyChainWide-v0", "test/chain/wide-v0", n_steps=200)  # actions in [-4, 4]
+    buffer = OfflineReplayBuffer.from_dataset(dataset)
+    actions = np.concatenate([episode.actions for episode in dataset.iterate_episodes()])
+    assert np.abs(actions).max() > 2  # the data uses the wide range
+    np.testing.assert_allclose(buffer.actions[:, 0], actions / 4, rtol=1e-6, atol=1e-7)
+
+
+def test_unbounded_actions_are_refused():
+    dataset = collect("ToyChainUnbounded-v0", "test/chain/unbounded-v0", lambda obs, rng: rng.normal(size=1))
+    with pytest.raises(ValueError, match="test/chain/unbounded-v0' has unbounded actions"):
+        OfflineReplayBuffer.from_dataset(dataset)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import SAC
-from stable_baselines3.common.save_util import save_to_pkl
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
 from sb3_dasp.datasets import (
     D4RL_REF_SCORES,
@@ -170,6 +170,10 @@ def test_replay_buffer(behavior: Path) -> None:
     assert [len(episode) for episode in dataset.iterate_episodes()] == [200]
     episode = next(dataset.iterate_episodes())
     assert episode.truncations[-1] and not episode.terminations.any()
+    # SB3 stores the actions scaled to [-1, 1]; the dataset holds them in Pendulum's [-2, 2], as the env took them
+    buffer = load_from_pkl(behavior / "pendulum-v1-200-replay_buffer.pkl")
+    np.testing.assert_allclose(episode.actions, 2 * buffer.actions[:200, 0], rtol=1e-6)
+    assert np.abs(episode.actions).max() > 1
 
 
 def test_mix_subset_combine_exact() -> None:

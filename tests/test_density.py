@@ -200,6 +200,10 @@ def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_data
     with open(tmp_path / "progress.csv") as progress:
         steps = [int(row["dasp/pretrain_steps"]) for row in csv.DictReader(progress)]
     assert steps == [3, 6, 7]  # every log_interval steps and the last
+    quiet = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=4, **TINY)
+    quiet.set_logger(configure(str(tmp_path / "quiet"), ["csv"]))
+    quiet.learn(2, log_interval=None)  # learn's log interval reaches the pretraining: no dumps at all
+    assert quiet.policy.dasp_model.n_updates.item() == 4 and (tmp_path / "quiet" / "progress.csv").read_text() == ""
     with pytest.raises(ValueError, match="n_steps=-1 must be an integer >= 0"):
         model.pretrain_dasp(-1)
     with pytest.raises(ValueError, match="log_interval=0 must be an integer >= 1"):

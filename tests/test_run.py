@@ -268,6 +268,10 @@ def test_returns_to_go(hopper_ids):
     assert returns[0] == pytest.approx(expected)
     np.testing.assert_array_equal(observations[0], episode.observations[0])
     assert len(observations) == len(actions) == len(returns) <= dataset.total_steps
+    wide = collect("ToyChainWide-v0", "test/chain/wide-v0", n_steps=50)  # actions in [-4, 4]: the critics' scale
+    _, actions, _ = q_quality.returns_to_go(wide, gamma=0.9)
+    raw = np.concatenate([episode.actions for episode in wide.iterate_episodes()])
+    np.testing.assert_allclose(actions, raw / 4, rtol=1e-6, atol=1e-7)
 
 
 def test_oos_table_leaves_out_unperturbed_seeds():

@@ -10,15 +10,16 @@ from gymnasium import spaces
 
 
 class ChainEnv(gym.Env):
-    """Observation t / length, reward 1 per step whatever the action, terminated after ``length`` steps.
+    """Observation t / length, reward 1 per step whatever the action (in [-action_high, action_high]), terminated
+    after ``length`` steps.
 
     The discounted return from step t is ``(1 - gamma ** (length - t)) / (1 - gamma)`` for every action.
     """
 
-    def __init__(self, length: int = 5):
+    def __init__(self, length: int = 5, action_high: float = 1.0):
         self.length = length
         self.observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = spaces.Box(-action_high, action_high, (1,), np.float32)
         self.t = 0
 
     def _obs(self) -> np.ndarray:
@@ -54,4 +55,6 @@ class PointMassEnv(gym.Env):
 
 
 gym.register("ToyChain-v0", entry_point="tests.toy_envs:ChainEnv")
+gym.register("ToyChainWide-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"action_high": 4.0})
+gym.register("ToyChainUnbounded-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"action_high": float("inf")})
 gym.register("ToyPointMass-v0", entry_point="tests.toy_envs:PointMassEnv", max_episode_steps=20)

@@ -12,7 +12,8 @@ from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_dasp.datasets.loading import DatasetIntegrityError
+from sb3_dasp.common.actions import scale_actions
+from sb3_dasp.datasets.loading import DatasetIntegrityError, check_spaces
 
 #: The episode fields the buffer is built from.
 FIELDS = ("observations", "actions", "rewards", "terminations")
@@ -67,7 +68,9 @@ class OfflineReplayBuffer(ReplayBuffer):
     """
     A replay buffer that holds a whole offline dataset, filled once, sampled with SB3's ``ReplayBufferSamples``.
 
-    Transitions are ``obs[:-1], actions, rewards, obs[1:]`` of each episode, stored as float32. ``dones`` come from
+    Transitions are ``obs[:-1], actions, rewards, obs[1:]`` of each episode, stored as float32. Actions are stored
+    scaled from the action space's bounds to [-1, 1], as SB3's off-policy buffers hold them, so that critics, actor
+    and the DASP model all see actions in the tanh actor's range (``predict`` maps them back). ``dones`` come from
     terminations only: a truncated episode still bootstraps from its last next observation.
 
     :param buffer_size: number of transitions the buffer holds
@@ -100,8 +103,10 @@ class OfflineReplayBuffer(ReplayBuffer):
         :param dataset: the dataset
         :param device: PyTorch device of the sampled tensors
         :return: the filled buffer
-        :raises ValueError: when the dataset holds no transition or a field holds NaN or inf
+        :raises ValueError: when the dataset's spaces are refused (:func:`~sb3_dasp.datasets.loading.check_spaces`),
+            it holds no transition or a field holds NaN or inf
         """
+        check_spaces(dataset)
         n_transitions = int(dataset.total_steps)
         if dataset.total_episodes == 0 or n_transitions == 0:
             raise ValueError(
@@ -141,6 +146,8 @@ class OfflineReplayBuffer(ReplayBuffer):
                     f"Dataset {dataset.id!r} has NaN or inf in field {name!r} of episode {episode_id} (as float32): "
                     "clean or drop that episode before training."
                 )
+        assert isinstance(buffer.action_space, spaces.Box)  # check_spaces refused other spaces
+        buffer.actions = scale_actions(buffer.actions, buffer.action_space)
         buffer.full = True
         buffer.pos = 0
         return buffer

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import pathlib
+import time
 import zipfile
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
@@ -16,10 +17,17 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
-from sb3_dasp.common.policies import SDE_REFUSAL, MlpPolicy, OfflineActor, OfflineSACPolicy
+from sb3_dasp.common.policies import (
+    SDE_REFUSAL,
+    MlpPolicy,
+    NormalizedFlattenExtractor,
+    OfflineActor,
+    OfflineSACPolicy,
+)
 from sb3_dasp.common.precision import check_precision, resolve_precision
 from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_ent_coef, check_number
@@ -32,13 +40,18 @@ FINITE_CHECK_INTERVAL = 1000
 
 
 def saved_zip_path(path: str | pathlib.Path) -> pathlib.Path:
-    """The file SB3's ``load`` reads for ``path``: ``.zip`` is added to a path without suffix that does not exist.
+    """The file SB3's ``load`` reads for ``path``: the path itself when it exists, else the path with ``.zip``
+    appended (``model`` -> ``model.zip``, ``model.v2`` -> ``model.v2.zip``); a path with a suffix that exists in
+    neither form is returned as given, for the error message.
 
     :param path: the path a user gave
     :return: the file
     """
     file = pathlib.Path(path)
-    return file if file.suffix or file.exists() else file.with_suffix(".zip")
+    if file.exists():
+        return file
+    zipped = pathlib.Path(f"{file}.zip")
+    return zipped if zipped.exists() or not file.suffix else file
 
 
 def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
@@ -152,8 +165,13 @@ class OfflineSAC(SAC):
         name = type(self).__name__
         if policy_kwargs.get("use_sde"):  # SB3 would set it back to False without a word
             raise ValueError(f"policy_kwargs['use_sde']={policy_kwargs['use_sde']!r}: {SDE_REFUSAL.format(name=name)}")
-        if env is not None and not isinstance(env, str) and not isinstance(env.action_space, spaces.Box):
-            raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
+        extractor = policy_kwargs.get("features_extractor_class", NormalizedFlattenExtractor)
+        if normalize_observations and not issubclass(extractor, NormalizedFlattenExtractor):
+            raise ValueError(
+                f"normalize_observations=True with policy_kwargs['features_extractor_class']={extractor.__name__}: "
+                f"only a {NormalizedFlattenExtractor.__name__} (or a subclass) normalises; drop one of the two"
+            )
+        self._check_env(env)
         self._dataset = None if dataset is None else resolve_dataset(dataset, download=download)
         if self._dataset is not None:
             check_spaces(self._dataset)
@@ -195,6 +213,75 @@ class OfflineSAC(SAC):
         if _init_setup_model:
             self._setup_model()
 
+    def _check_env(self, env: GymEnv | str | None) -> None:
+        """Refuse an env that offline training cannot use as given: a non-Box action space, several envs, or
+        VecNormalize, whose statistics would never be updated since the env is never stepped.
+
+        :param env: the env passed to the constructor, ``load`` or ``set_env``
+        """
+        if env is None or isinstance(env, str):
+            return
+        name = type(self).__name__
+        if not isinstance(env.action_space, spaces.Box):
+            raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
+        if isinstance(env, VecEnv) and env.num_envs != 1:
+            raise ValueError(
+                f"{name} trains offline and never steps its env, which serves for the spaces and callbacks: pass one "
+                f"env, not {env.num_envs} (evaluate on several with EvalCallback's own eval_env)"
+            )
+        if isinstance(env, VecEnv) and unwrap_vec_normalize(env) is not None:
+            raise ValueError(
+                f"{name} never steps its env, so VecNormalize statistics would never be updated: pass the env "
+                "without VecNormalize and use normalize_observations=True (the dataset's statistics)"
+            )
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Set the env (the spaces are checked against the model's, as in SB3); one env, without VecNormalize.
+
+        :param env: the environment
+        :param force_reset: reset the env before training
+        """
+        self._check_env(env)
+        super().set_env(env, force_reset)
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Refused: the model trains on a dataset, which is saved by its id (``dataset_id``), not pickled.
+
+        :param path: unused
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} trains on a Minari dataset, not a replay buffer: the zip records its id "
+            f"({self.dataset_id!r}); load the model with dataset=... to train on it again"
+        )
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """Refused: the model trains on a Minari dataset, with that dataset's checks and statistics.
+
+        :param path: unused
+        :param truncate_last_traj: unused
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} trains on a Minari dataset, not a replay buffer: make one of the buffer with "
+            "`python -m sb3_dasp.datasets replay` (or sb3_dasp.datasets.replay) and pass it to set_dataset()"
+        )
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed the random streams (SB3's ``set_random_seed``); after ``load``, a continued ``learn`` then draws
+        from this seed instead of the streams saved in the zip.
+
+        :param seed: the seed (None: no seeding)
+        """
+        super().set_random_seed(seed)
+        self._random_states = None
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        if policy_name not in self.policy_aliases:
+            raise ValueError(
+                f"Policy {policy_name!r} unknown: {type(self).__name__} has {', '.join(self.policy_aliases)} (flat "
+                "Box observations; flatten Dict or image observations before collecting the dataset)"
+            )
+        return self.policy_aliases[policy_name]
+
     @property
     def resolved_precision(self) -> str:
         """The precision training runs in, ``"bf16"`` or ``"fp32"``: ``precision`` with ``"auto"`` resolved for
@@ -202,7 +289,9 @@ class OfflineSAC(SAC):
         return self._precision
 
     def _setup_model(self) -> None:
+        saved_states = getattr(self, "_random_states", None)  # a loaded model's: SB3's _setup_model seeds anew
         super()._setup_model()
+        self._random_states = saved_states
         self._precision = resolve_precision(self.precision, self.device)
         self.replay_buffer = None
         if self._dataset is not None:
@@ -331,7 +420,11 @@ class OfflineSAC(SAC):
         """Train offline for ``total_timesteps`` gradient steps; the environment is never stepped.
 
         ``num_timesteps`` counts gradient steps, so schedules, callbacks (``EvalCallback``,
-        ``CheckpointCallback``, ...), the progress bar and the logger work as with online SAC.
+        ``CheckpointCallback``, ...), the progress bar and the logger work as with online SAC. A callback's
+        ``on_step`` runs after each gradient step; there are no rollouts, so ``on_rollout_start`` and
+        ``on_rollout_end`` are never called and the callback's locals hold no ``dones`` or ``infos``: callbacks that
+        count episodes (``StopTrainingOnMaxEpisodes``) have none to count. ``time/fps`` counts the gradient steps
+        from the first one, after the DASP model's pretraining.
 
         A saved model holds the random streams of the moment it was saved (torch's and NumPy's). A loaded one that
         continues (``reset_num_timesteps=False``) draws from them again, so a run saved by a callback, stopped and
@@ -364,11 +457,13 @@ class OfflineSAC(SAC):
             set_random_states(self._random_states)
         self._random_states = None  # only the first learn() after load() continues the saved streams
         callback.on_training_start(locals(), globals())
-        self._before_training(progress_bar)
+        self._before_training(progress_bar, log_interval)
+        self.start_time = time.time_ns()  # time/fps counts the gradient steps, not what came before them
         check_interval = log_interval or FINITE_CHECK_INTERVAL
         while self.num_timesteps < total_timesteps:
-            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             self.num_timesteps += 1
+            # as SB3's off-policy loop: the progress after this step, so a schedule reaches its end at the last step
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             self.train(gradient_steps=1, batch_size=self.batch_size)
             if self.num_timesteps % check_interval == 0:
                 self.check_finite()
@@ -411,10 +506,11 @@ class OfflineSAC(SAC):
         assert self.replay_buffer is not None
         return float(abs(self.replay_buffer.rewards[: self.replay_buffer.size()]).max())
 
-    def _before_training(self, progress_bar: bool) -> None:
+    def _before_training(self, progress_bar: bool, log_interval: int | None) -> None:
         """Work to do once at the start of ``learn()``, before the first gradient step (none here).
 
         :param progress_bar: whether ``learn()`` displays a progress bar
+        :param log_interval: ``learn()``'s steps between logger dumps (None: no dumps)
         """
 
     def dump_logs(self) -> None:

@@ -82,6 +82,9 @@ class OfflineActor(Actor):
         super().__init__(*args, **kwargs)
         self.log_std_bounds = (float(log_std_bounds[0]), float(log_std_bounds[1]))
 
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "log_std_bounds": self.log_std_bounds}
+
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
         # without gSDE, SB3's log_std is an nn.Linear (it annotates the gSDE parameter)

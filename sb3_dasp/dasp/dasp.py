@@ -155,29 +155,34 @@ class DASP(RORL):
             mean, std = self.replay_buffer.observation_stats()
             self.policy.dasp_model.set_state_stats(th.as_tensor(mean), th.as_tensor(std))
 
-    def _before_training(self, progress_bar: bool) -> None:
+    def _before_training(self, progress_bar: bool, log_interval: int | None) -> None:
         """Pretrain the DASP model when the method uses it and it is not trained yet, resuming an interrupted
-        pretraining where it stopped (its step count and optimizer travel with the model); freeze it unless
-        finetuned."""
+        pretraining where it stopped (its step count and optimizer travel with the model), with ``learn()``'s
+        progress bar and log interval; freeze it unless finetuned."""
         model = self.policy.dasp_model
         if self.uses_dasp and not model.is_trained:
-            self.pretrain_dasp(max(self.pretrain_steps - int(model.n_updates.item()), 0), progress_bar)
+            steps_left = max(self.pretrain_steps - int(model.n_updates.item()), 0)
+            self.pretrain_dasp(steps_left, progress_bar, log_interval)
         model.requires_grad_(self.finetune)
 
-    def pretrain_dasp(self, n_steps: int | None = None, progress_bar: bool = False, log_interval: int = 1000) -> None:
+    def pretrain_dasp(
+        self, n_steps: int | None = None, progress_bar: bool = False, log_interval: int | None = 1000
+    ) -> None:
         """Pretrain the DASP model on the dataset (Algorithm 1, line 2), then set its score threshold tau (the
         paper's model) and mark its pretraining done.
 
         :param n_steps: gradient steps (None: :attr:`pretrain_steps`); ``learn()`` runs the steps an interrupted
             pretraining has left
         :param progress_bar: display a progress bar
-        :param log_interval: steps between logger records of the loss terms (``dasp/...``)
+        :param log_interval: steps between logger dumps of the loss terms (``dasp/...``, at the pretraining step;
+            None: no dumps)
         """
         if self.replay_buffer is None:
             raise ValueError("This model has no dataset: pass dataset=... to DASP(...) or set_dataset()")
         n_steps = self.pretrain_steps if n_steps is None else n_steps
         check_number("n_steps", n_steps, 0, integer=True)
-        check_number("log_interval", log_interval, 1, integer=True)
+        if log_interval is not None:
+            check_number("log_interval", log_interval, 1, integer=True)
         if not hasattr(self, "_logger"):  # called on its own, before any learn()
             self.set_logger(configure_logger(self.verbose, self.tensorboard_log, "DASP_pretrain"))
         model = self.policy.dasp_model
@@ -185,7 +190,7 @@ class DASP(RORL):
         model.train()
         for step in tqdm(range(n_steps), desc="DASP pretraining", disable=not progress_bar):
             terms = self._dasp_update(self.replay_buffer.sample(self.batch_size))
-            if (step + 1) % log_interval == 0 or step + 1 == n_steps:
+            if log_interval is not None and ((step + 1) % log_interval == 0 or step + 1 == n_steps):
                 for name in model.term_names:
                     self.logger.record(f"dasp/{name}", getattr(terms, name).mean().item())
                 self.logger.record("dasp/loss", terms.total.mean().item())

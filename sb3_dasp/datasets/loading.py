@@ -260,12 +260,17 @@ def check_spaces(dataset: MinariDataset) -> None:
     """Check that a dataset has spaces an MLP policy with continuous actions can learn from.
 
     :param dataset: the dataset
-    :raises ValueError: for non-Box action spaces or Dict/Tuple observation spaces
+    :raises ValueError: for non-Box or unbounded action spaces, or Dict/Tuple observation spaces
     """
     if not isinstance(dataset.action_space, spaces.Box):
         raise ValueError(
             f"Dataset {dataset.id!r} has action space {dataset.action_space}; DASP needs a continuous Box action "
             "space (for discrete actions use an offline method for discrete control)."
+        )
+    if not (np.isfinite(dataset.action_space.low).all() and np.isfinite(dataset.action_space.high).all()):
+        raise ValueError(
+            f"Dataset {dataset.id!r} has unbounded actions ({dataset.action_space}); the tanh actor acts within "
+            "finite bounds: give the env's action space the finite range its actions take before collecting."
         )
     if not isinstance(dataset.observation_space, spaces.Box):
         raise ValueError(

@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import minari
 import numpy as np
+from gymnasium import spaces
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 from minari.dataset.minari_storage import MinariStorage
@@ -21,6 +22,7 @@ from minari.utils import validate_datasets_to_combine
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
 
+from sb3_dasp.common.actions import unscale_actions
 from sb3_dasp.datasets.loading import resolve_dataset
 from sb3_dasp.datasets.publish import StagedDataset, check_new_dataset_id, staged_dataset
 from sb3_dasp.datasets.references import check_env_id, env_reference_scores
@@ -207,7 +209,8 @@ def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
     Split the transitions of an SB3 replay buffer (one environment, not memory-optimised) into episodes.
 
     The transitions are taken in insertion order (``pos`` first once the buffer is full); an episode still running
-    at the end is yielded with ``truncation=True`` on its last step.
+    at the end is yielded with ``truncation=True`` on its last step. SB3's off-policy algorithms store Box actions
+    scaled to [-1, 1]: the episodes get them back in the env's bounds.
 
     :param buffer: The replay buffer, e.g. from ``load_from_pkl(<prefix>-<steps>-replay_buffer.pkl)``.
     :return: An iterator over the episodes.
@@ -229,11 +232,14 @@ def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
         if start == stop:
             continue
         steps = order[start:stop]
+        actions = buffer.actions[steps, 0]
+        if isinstance(buffer.action_space, spaces.Box):  # SB3 stores Box actions scaled to [-1, 1]
+            actions = unscale_actions(actions, buffer.action_space)
         truncations = timeouts[start:stop].copy()
         truncations[-1] |= not dones[stop - 1]
         yield EpisodeBuffer(
             observations=np.concatenate([buffer.observations[steps, 0], buffer.next_observations[steps[-1:], 0]]),
-            actions=buffer.actions[steps, 0],
+            actions=actions,
             rewards=buffer.rewards[steps, 0].astype(np.float64),
             terminations=dones[start:stop] & ~timeouts[start:stop],
             truncations=truncations,
