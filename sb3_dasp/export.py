@@ -29,6 +29,7 @@ import io
 import json
 import os
 import pathlib
+import pickle
 import platform
 import sys
 import warnings
@@ -45,7 +46,7 @@ from torch import nn
 
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.atomic import AtomicWriteError, atomic_write
-from sb3_dasp.common.offline_sac import OfflineSAC, read_saved_data
+from sb3_dasp.common.offline_sac import OfflineSAC, read_saved_data, saved_zip_path
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
 from sb3_dasp.version import __version__
 
@@ -299,8 +300,9 @@ def load_model(path: str | os.PathLike) -> OfflineSAC:
     cls = algorithm_of_zip(path)
     try:
         model = cls.load(pathlib.Path(path), device="cpu")
-    except ValueError as exc:  # the algorithm's own checks of the zip
-        raise ExportError(f"{str(path)!r} cannot be loaded as a {cls.__name__} model: {exc}") from exc
+    # the algorithm's own checks of the zip, and what SB3 raises on damaged or mismatched contents
+    except (ValueError, KeyError, RuntimeError, pickle.UnpicklingError, EOFError) as exc:
+        raise ExportError(f"{str(path)!r} cannot be loaded as a {cls.__name__} model: {exc!r}") from exc
     check_exportable(model)
     return model
 
@@ -354,8 +356,7 @@ def export_metadata(model: OfflineSAC, format: str, source: pathlib.Path | None 
         },
         "training": {
             "num_timesteps": int(model.num_timesteps),
-            "precision": model.precision,
-            "resolved_precision": model.resolved_precision,
+            "precision": model.precision,  # as given: "auto" resolved on the training machine, not recorded
             "seed": model.seed,
             "dataset_id": model.dataset_id,
         },
@@ -460,13 +461,18 @@ def export_policy(
     if format == "onnx":
         _import_onnx()  # before loading the model
     out = pathlib.Path(out)
+    other = next((name for name, suffix in FORMATS.items() if name != format and out.suffix == suffix), None)
+    if other is not None:
+        raise ValueError(
+            f"out={str(out)!r} has the suffix of {other}, not of {format}: name it {out.stem}{FORMATS[format]}"
+        )
     outputs = (out, metadata_path(out))
     _refuse_existing(outputs, force)
     source = None
     if isinstance(model_or_path, OfflineSAC):
         model = model_or_path
     elif isinstance(model_or_path, str | os.PathLike):
-        source = pathlib.Path(model_or_path)
+        source = saved_zip_path(model_or_path)  # as SB3's load: model -> model.zip
         model = load_model(source)
     else:
         raise ExportError(f"Cannot export a {type(model_or_path).__name__}: pass a model of sb3_dasp or its zip")
@@ -475,10 +481,12 @@ def export_policy(
     content = onnx_bytes(module, metadata) if format == "onnx" else torchscript_bytes(module, metadata)
     out.parent.mkdir(parents=True, exist_ok=True)
     _refuse_existing(outputs, force)  # again: one may have appeared while the model loaded
-    with atomic_write(outputs[1], "w") as file:  # a failed write leaves the old file and names the cause
-        file.write(json.dumps(metadata, indent=2) + "\n")
+    # each write leaves the old file when it fails and names the cause; the model first, since it holds the
+    # metadata itself: a failure between the two leaves a new model beside an old or no .json, never the reverse
     with atomic_write(out) as file:
         file.write(content)
+    with atomic_write(outputs[1], "w") as file:
+        file.write(json.dumps(metadata, indent=2) + "\n")
     return metadata
 
 
@@ -505,10 +513,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", help="the file to write (default: the zip's name with .onnx or .pt)")
     parser.add_argument("--force", action="store_true", help="replace the output and its .json when they exist")
     args = parser.parse_args(argv)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.model).with_suffix(FORMATS[args.format])
+    out = pathlib.Path(args.out) if args.out else saved_zip_path(args.model).with_suffix(FORMATS[args.format])
     try:
         metadata = export_policy(args.model, out, format=args.format, force=args.force)
-    except (ExportError, FileExistsError, FileNotFoundError, ImportError, AtomicWriteError) as exc:
+    except (ExportError, FileExistsError, FileNotFoundError, ImportError, AtomicWriteError, ValueError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 1
     print(f"{metadata['algorithm']} actor exported to {out} ({args.format}); metadata in {metadata_path(out)}")

@@ -5,10 +5,10 @@ RL Zoo integration: run rl-zoo3's own ``train`` and ``enjoy`` (and ``train -opti
 rl-zoo3 checks ``--algo`` against its ``ALGOS`` registry before anything else, so the package registers its
 algorithms first::
 
-    python -m sb3_dasp.zoo train --algo rorl --env Hopper-v5 -conf hyperparams/rorl.yml
-    python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -conf hyperparams/dasp.yml
+    python -m sb3_dasp.zoo train --algo rorl --env Hopper-v5
+    python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5
     python -m sb3_dasp.zoo enjoy --algo dasp --env Hopper-v5 -f logs/ --no-render
-    python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -conf hyperparams/dasp.yml -optimize \\
+    python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -optimize \\
         --storage logs/study.log --study-name dasp-hopper
 
 Training is offline: the zoo's ``n_timesteps`` and ``--eval-freq`` count gradient steps, and the environment the
@@ -18,10 +18,11 @@ settings of that dataset (:mod:`sb3_dasp.presets`), drops the online-only keys a
 carry and logs the D4RL normalised score (``eval/normalized_score``) during training.
 """
 
-import itertools
+import argparse
 import sys
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import optuna
@@ -55,7 +56,11 @@ ONLINE_ONLY_KEYS = (
     "use_sde",
     "sde_sample_freq",
     "use_sde_at_warmup",
+    "n_steps",
+    "action_noise",
 )
+#: The YAML files the package ships, one per algorithm (``<algo>.yml``) and ``dasp_oos.yml``.
+HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 
 
 def sample_sacn_params(
@@ -173,13 +178,38 @@ class OfflineExperimentManager(ExperimentManager):
       ``eval/normalized_score`` when the dataset's metadata has ``ref_min_score`` and ``ref_max_score``, and
       saves ``last_model.zip`` next to ``best_model.zip``.
 
+    - without ``-conf`` the configuration is the shipped ``<algo>.yml`` (:data:`HYPERPARAMS_DIR`), and
+      ``-conf NAME.yml`` names a shipped file when no such path exists;
+    - ``frame_stack`` and ``--save-replay-buffer`` are refused (and ``main`` refuses an ``-n`` of 0 or below -1);
+    - ``-i`` refuses an ``n_critics`` or ``normalize_observations`` other than the saved model's (the algorithm's
+      ``load``), and ``policy`` defaults to ``MlpPolicy``.
+
     The hyperparameters must name the dataset (``dataset: mujoco/hopper/medium-v0``); ``download: false`` keeps
     its id local (neither the model nor the evaluation callback's lookup of the reference scores downloads it).
-    During ``-optimize`` the objective stays the zoo's mean evaluation return.
+    During ``-optimize`` the objective stays the zoo's mean evaluation return, and a trial whose training diverges
+    is pruned (``NonFiniteTrainingError`` is a ``ValueError``, which the zoo prunes).
+
+    :param args: rl-zoo3's ``ExperimentManager`` arguments
+    :param kwargs: its keyword arguments
     """
 
     dataset: str | None = None
     download: bool = True
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        if self.algo not in ALGORITHMS:
+            return
+        config = kwargs.get("config")
+        if config is None:
+            self.config = str(HYPERPARAMS_DIR / f"{self.algo}.yml")
+        elif not Path(config).exists() and (HYPERPARAMS_DIR / Path(config).name).is_file():
+            self.config = str(HYPERPARAMS_DIR / Path(config).name)
+        if self.save_replay_buffer:
+            raise ValueError(
+                f"--save-replay-buffer: {ALGORITHMS[self.algo].__name__} trains on its dataset, which the saved zip "
+                "names (dataset_id), and keeps no replay buffer: drop the flag"
+            )
 
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
@@ -206,6 +236,12 @@ class OfflineExperimentManager(ExperimentManager):
             )
         for key in dropped:
             del hyperparams[key]
+        if hyperparams.get("frame_stack"):
+            raise ValueError(
+                f"frame_stack={hyperparams['frame_stack']}: the dataset's observations are not stacked, so {name} "
+                "would be evaluated on other observations than it trains on: drop the key"
+            )
+        hyperparams.setdefault("policy", "MlpPolicy")
         if hyperparams.get("normalize"):
             raise ValueError(
                 f"{name} never steps its environment, so VecNormalize statistics would never be updated: "
@@ -267,15 +303,17 @@ def register() -> None:
 
 
 def _check_budget(args: list[str]) -> None:
-    """Refuse a gradient-step budget ``-n`` / ``--n-timesteps`` that is not positive (rl-zoo3 would silently
-    train the configuration's budget instead).
+    """Refuse a gradient-step budget ``-n`` / ``--n-timesteps`` of 0 or below -1, the value rl-zoo3's ``train``
+    takes for "not given" (it would silently train the configuration's budget instead). The option is parsed as
+    the zoo parses it (``-n0``, ``--n-timesteps=0``, abbreviations).
 
     :param args: the command's arguments
     """
-    joined = [(flag, value) for flag, eq, value in (arg.partition("=") for arg in args) if eq]  # --n-timesteps=N
-    for flag, value in [*itertools.pairwise(args), *joined]:
-        if flag in ("-n", "--n-timesteps") and not (value.lstrip("-").isdigit() and int(value) > 0):
-            raise SystemExit(f"{flag} {value}: the number of gradient steps must be a positive integer")
+    parser = argparse.ArgumentParser(prog="python -m sb3_dasp.zoo train", add_help=False)
+    parser.add_argument("-n", "--n-timesteps", type=int, default=-1)
+    budget = parser.parse_known_args(args)[0].n_timesteps
+    if budget == 0 or budget < -1:
+        raise SystemExit(f"-n {budget}: the number of gradient steps must be positive (or left out for the YAML's)")
 
 
 #: The rl-zoo3 commands the entry point runs (``train`` also runs ``-optimize``).

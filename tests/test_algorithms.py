@@ -426,8 +426,9 @@ def test_nonfinite_training_stops_learn_and_save(algo, hopper_dataset, tmp_path)
     model = make(algo, hopper_dataset)
     model.save(tmp_path / "good")
     model.replay_buffer.rewards[:] = np.nan  # injected: the dataset itself refuses NaN rewards at loading
-    with pytest.raises(NonFiniteTrainingError, match=r"Gradient step 7: train/\w+ = nan.*reward scale"):
+    with pytest.raises(NonFiniteTrainingError, match=r"Gradient step 7: train/\w+ = nan.*reward scale") as error:
         model.learn(7, log_interval=None)
+    assert isinstance(error.value, ValueError)  # what rl-zoo3's -optimize prunes a trial on, as for SB3's SAC
     with pytest.raises(NonFiniteTrainingError, match="Not saving .*hold NaN or inf"):
         model.save(tmp_path / "good")
     assert th.equal(flat_params(algo.load(tmp_path / "good").policy), flat_params(make(algo, hopper_dataset).policy))
@@ -439,6 +440,18 @@ def test_huge_rewards_are_caught_at_the_log_interval(hopper_dataset):
     match = r"Gradient step 5: .*train/td_loss = (nan|inf).*rewards reach \d\.\d+e\+38"
     with pytest.raises(NonFiniteTrainingError, match=match):
         model.learn(20, log_interval=5)
+
+
+def test_load_refuses_settings_the_saved_networks_fix(hopper_dataset, tmp_path):
+    make(RORL, hopper_dataset).save(tmp_path / "model")
+    with pytest.raises(ValueError, match="n_critics=5: the saved model was built with n_critics=2"):
+        RORL.load(tmp_path / "model", n_critics=5)
+    with pytest.raises(ValueError, match="normalize_observations=True: the saved model was built with"):
+        RORL.load(tmp_path / "model", normalize_observations=True)
+    loaded = RORL.load(
+        tmp_path / "model", n_critics=2, q_ood_reg=0.25, dataset=hopper_dataset
+    )  # what rl-zoo3's -i passes
+    assert loaded.q_ood_reg == 0.25 and loaded.learn(2).num_timesteps == 2
 
 
 @algos

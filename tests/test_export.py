@@ -230,7 +230,7 @@ def test_bf16_trained_model_exports_in_fp32(train, tmp_path, format):
     model, out = load_model(train("SACN", precision="bf16")), tmp_path / f"actor{FORMATS[format]}"
     assert model._precision == "bf16"
     metadata = export_policy(model, out, format=format)
-    assert metadata["dtype"] == "float32" and metadata["training"]["resolved_precision"] == "bf16"
+    assert metadata["dtype"] == "float32" and metadata["training"]["precision"] == "bf16"
     # bf16 covers the training matmuls only; predict runs in fp32 on fp32 weights, so the fp32 export matches it at
     # the fp32 tolerance (and exported_actions checks every stored TorchScript tensor is float32)
     batches = {"random": random_observations(model), "rollout": rollout_observations(model)}
@@ -305,8 +305,30 @@ def test_a_failed_write_is_reported_and_leaves_the_old_file(train, tmp_path, cap
 
     monkeypatch.setattr("sb3_dasp.common.atomic.os.replace", disk_full)
     assert main([str(zip_path), "--format", "torchscript", "--out", str(out), "--force"]) == 1
-    assert f"Could not write {metadata_path(out)}" in capsys.readouterr().err
+    assert f"Could not write {out}:" in capsys.readouterr().err  # the model is written first, its .json after
     assert out.read_bytes() == b"keep me" and sorted(p.name for p in tmp_path.iterdir()) == ["actor.pt"]
+
+
+def test_a_zip_path_is_read_as_sb3_reads_it_and_the_suffix_must_fit_the_format(train, tmp_path, capsys):
+    zip_path = train("SACN")
+    dotted = tmp_path / "model.v2.zip"
+    dotted.write_bytes(zip_path.read_bytes())
+    assert main([str(tmp_path / "model.v2"), "--format", "torchscript"]) == 0  # model.v2 -> model.v2.zip
+    metadata = json.loads(metadata_path(tmp_path / "model.v2.pt").read_text())
+    assert metadata["source"]["path"] == str(dotted)
+    with pytest.raises(ValueError, match=r"has the suffix of onnx, not of torchscript: name it actor\.pt"):
+        export_policy(zip_path, tmp_path / "actor.onnx", format="torchscript")
+    assert main([str(zip_path), "--format", "torchscript", "--out", str(tmp_path / "actor.onnx")]) == 1
+    assert "has the suffix of onnx" in capsys.readouterr().err and not (tmp_path / "actor.onnx").exists()
+
+
+def test_a_damaged_policy_file_is_an_export_error(train, tmp_path):
+    damaged = tmp_path / "damaged.zip"
+    with zipfile.ZipFile(train("SACN")) as original, zipfile.ZipFile(damaged, "w") as copy:
+        for item in original.infolist():
+            copy.writestr(item, b"garbage" if item.filename == "policy.pth" else original.read(item))
+    with pytest.raises(ExportError, match=r"damaged\.zip' cannot be loaded as a SACN model"):
+        export_policy(damaged, tmp_path / "actor.pt", format="torchscript")
 
 
 def test_existing_output_is_refused_unless_forced(train, tmp_path):

@@ -279,7 +279,7 @@ def test_apply_preset():
     ("file", "algo", "suffix"), [("rorl", "rorl", ""), ("dasp", "dasp", ""), ("dasp_oos", "dasp", "-oos")]
 )
 def test_yaml_entries(file, algo, suffix):
-    config = yaml.safe_load((REPO / "hyperparams" / f"{file}.yml").read_text())
+    config = yaml.safe_load((REPO / "sb3_dasp" / "hyperparams" / f"{file}.yml").read_text())
     assert set(config) == {"Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"}
     allowed = (RORL_KEYS if algo == "rorl" else DASP_KEYS) | {"dataset", "n_timesteps", "policy"}
     allowed |= {"normalize_observations"}

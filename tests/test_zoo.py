@@ -1,4 +1,5 @@
-"""Tests of the RL Zoo integration (``sb3_dasp.zoo`` and ``hyperparams/*.yml``): train, enjoy and optimize, tiny."""
+"""Tests of the RL Zoo integration (``sb3_dasp.zoo`` and ``sb3_dasp/hyperparams/*.yml``): train, enjoy and optimize,
+tiny."""
 
 from __future__ import annotations
 
@@ -19,10 +20,9 @@ from optuna.trial import TrialState
 
 from sb3_dasp import ALGORITHMS, DASP
 from sb3_dasp.presets import apply_preset
-from sb3_dasp.zoo import ONLINE_ONLY_KEYS, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
+from sb3_dasp.zoo import HYPERPARAMS_DIR, ONLINE_ONLY_KEYS, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect
 
-ROOT = Path(__file__).resolve().parent.parent
 #: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).
 CONFIGS = {
     "sacn": ["sacn.yml"],
@@ -41,9 +41,9 @@ TINY_ALGO = {"rorl": ["num_samples:2"], "dasp": ["num_samples:2", "dasp_pretrain
 
 
 def train_args(algo: str, *args: object) -> list[object]:
-    """The zoo's train command on the Hopper-v5 entry of the algorithm's configuration, made small."""
-    config = ROOT / "hyperparams" / CONFIGS[algo][0]
-    return ["train", "--algo", algo, "--env", "Hopper-v5", "-conf", config, "--seed", 0, *args]
+    """The zoo's train command on the Hopper-v5 entry of the algorithm's configuration (the shipped one, which the
+    wrapper reads without ``-conf``), made small."""
+    return ["train", "--algo", algo, "--env", "Hopper-v5", "--seed", 0, *args]
 
 
 def constructor_parameters(algo: type) -> set[str]:
@@ -89,7 +89,7 @@ def trained(request: pytest.FixtureRequest, workdir: Path) -> tuple[str, Path]:
     ("algo", "config"), [(algo, name) for algo, names in CONFIGS.items() for name in names], ids=lambda value: value
 )
 def test_configs_are_constructor_arguments(algo: str, config: str) -> None:
-    hyperparams = yaml.safe_load((ROOT / "hyperparams" / config).read_text())
+    hyperparams = yaml.safe_load((HYPERPARAMS_DIR / config).read_text())
     cls = ALGORITHMS[algo]
     parameters = constructor_parameters(cls)
     docs = "".join(base.__doc__ or "" for base in cls.__mro__)
@@ -164,9 +164,23 @@ def test_optimize_and_train_a_trial(workdir: Path) -> None:
     assert "normalized_results" not in np.load(run / "evaluations.npz")
 
 
-def manager(tmp_path: Path, algo: str = "dasp") -> OfflineExperimentManager:
+def manager(tmp_path: Path, algo: str = "dasp", **kwargs: object) -> OfflineExperimentManager:
     """The experiment manager of ``train --algo ALGO --env Hopper-v5`` (hyperparameters passed to its hooks)."""
-    return OfflineExperimentManager(argparse.Namespace(), algo, "Hopper-v5", str(tmp_path))
+    return OfflineExperimentManager(argparse.Namespace(), algo, "Hopper-v5", str(tmp_path), **kwargs)
+
+
+def test_the_shipped_configurations_are_found(tmp_path: Path) -> None:
+    assert manager(tmp_path).config == str(HYPERPARAMS_DIR / "dasp.yml")  # without -conf
+    assert manager(tmp_path, config="dasp_oos.yml").config == str(HYPERPARAMS_DIR / "dasp_oos.yml")
+    own = tmp_path / "dasp_oos.yml"
+    own.write_text("{}")
+    assert manager(tmp_path, config=str(own)).config == str(own)  # a path that exists is the user's
+    assert manager(tmp_path, "sac").config.endswith("rl_zoo3/hyperparams/sac.yml")  # other algorithms: the zoo's
+
+
+def test_save_replay_buffer_is_refused_before_training(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="--save-replay-buffer: DASP trains on its dataset"):
+        manager(tmp_path, save_replay_buffer=True)
 
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
@@ -183,8 +197,8 @@ def test_every_sampler_gives_arguments_its_algorithm_takes(algo: str, tmp_path: 
 
 def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
     sac_keys = {"buffer_size": 10**6, "learning_starts": 10_000, "train_freq": [1, "step"], "gradient_steps": 1,
-                "noise_type": "normal", "noise_std": 0.1, "use_sde": True}  # fmt: skip
-    hyperparams = {"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "n_envs": 4, "policy": "MlpPolicy", **sac_keys}
+                "noise_type": "normal", "noise_std": 0.1, "use_sde": True, "n_steps": 3}  # fmt: skip
+    hyperparams = {"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "n_envs": 4, **sac_keys}  # policy: the default
     experiment = manager(tmp_path)
     with pytest.warns(UserWarning, match="online-only"), pytest.warns(UserWarning, match="n_envs=4"):
         kwargs, *_ = experiment._preprocess_hyperparams(hyperparams)
@@ -195,6 +209,7 @@ def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("hyperparams", "match"),
     [({"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "normalize": True}, "normalize_observations"),
+     ({"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "frame_stack": 4}, "frame_stack=4: the dataset's"),
      ({"n_timesteps": 10}, "name no dataset")],
 )  # fmt: skip
 def test_refused_hyperparams(tmp_path: Path, hyperparams: dict, match: str) -> None:
@@ -221,12 +236,14 @@ def test_preset_key_is_expanded(tmp_path: Path) -> None:
         manager(tmp_path)._preprocess_hyperparams({**hyperparams, "preset": "hopper-mediun"})
 
 
-@pytest.mark.parametrize("budget", ["0", "-5", "ten"])
+@pytest.mark.parametrize("budget", ["0", "-5"])
 def test_nonpositive_budget_refused(budget: str) -> None:
-    with pytest.raises(SystemExit, match=f"-n {budget}: the number of gradient steps must be a positive integer"):
-        main(["train", "--algo", "sacn", "--env", "Hopper-v5", "-n", budget])
-    with pytest.raises(SystemExit, match=f"--n-timesteps {budget}: the number of gradient steps must be"):
-        main(["train", "--algo", "sacn", "--env", "Hopper-v5", f"--n-timesteps={budget}"])
+    """In every spelling the zoo's parser takes: -n N, -nN, --n-timesteps=N, an abbreviation."""
+    for spelling in (["-n", budget], [f"-n{budget}"], [f"--n-timesteps={budget}"], ["--n-time", budget]):
+        with pytest.raises(SystemExit, match=f"-n {budget}: the number of gradient steps must be positive"):
+            main(["train", "--algo", "sacn", "--env", "Hopper-v5", *spelling])
+    with pytest.raises(SystemExit):  # not a number: the parser's own error
+        main(["train", "--algo", "sacn", "--env", "Hopper-v5", "-n", "ten"])
 
 
 def test_module_entry_point_registers_the_algorithms() -> None:

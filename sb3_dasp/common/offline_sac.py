@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import pathlib
 import time
 import zipfile
@@ -37,9 +38,11 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 
 #: Gradient steps between two checks for non-finite losses when ``learn()`` writes no logs.
 FINITE_CHECK_INTERVAL = 1000
+#: Settings that shape the networks or their inputs when the model is built: ``load`` refuses other values.
+BUILT_SETTINGS = ("n_critics", "normalize_observations")
 
 
-def saved_zip_path(path: str | pathlib.Path) -> pathlib.Path:
+def saved_zip_path(path: str | os.PathLike[str]) -> pathlib.Path:
     """The file SB3's ``load`` reads for ``path``: the path itself when it exists, else the path with ``.zip``
     appended (``model`` -> ``model.zip``, ``model.v2`` -> ``model.v2.zip``); a path with a suffix that exists in
     neither form is returned as given, for the error message.
@@ -77,8 +80,10 @@ def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
     return data
 
 
-class NonFiniteTrainingError(RuntimeError):
-    """Training produced a NaN or infinite loss or statistic."""
+class NonFiniteTrainingError(ValueError):
+    """Training produced a NaN or infinite loss or statistic: a hyperparameter or the data's scale does not suit
+    the run. A ``ValueError``, as the one SB3's SAC raises when its actor's outputs turn NaN, so that rl-zoo3's
+    ``-optimize`` prunes such a trial and goes on."""
 
 
 class OfflineSAC(SAC):
@@ -354,23 +359,31 @@ class OfflineSAC(SAC):
         :param force_reset: reset the env before training
         :param dataset: a Minari dataset id or ``MinariDataset`` to continue training on (None: predict only)
         :param download: download a dataset id that is not stored locally
-        :param kwargs: attributes to change on load
+        :param kwargs: attributes to change on load (not those of :data:`BUILT_SETTINGS`, which the saved
+            networks fix)
         :return: the model
         """
-        cls._check_zip(path)
+        saved = cls._check_zip(path)
+        for name in BUILT_SETTINGS:
+            if saved is not None and name in kwargs and name in saved and kwargs[name] != saved[name]:
+                raise ValueError(
+                    f"{name}={kwargs[name]!r}: the saved model was built with {name}={saved[name]!r}, which its "
+                    f"networks keep; drop {name} to load it (or train a new model)"
+                )
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if dataset is not None:
             model.set_dataset(dataset, download=download)
         return model
 
     @classmethod
-    def _check_zip(cls, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+    def _check_zip(cls, path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any] | None:
         """Refuse a zip that is not a saved model of this algorithm, naming the file and what it holds.
 
         :param path: the zip (a file object is left to SB3)
+        :return: the zip's ``data`` (None for a file object)
         """
         if isinstance(path, io.IOBase):
-            return
+            return None
         file = saved_zip_path(path)
         data = read_saved_data(file)
         algorithm = data.get("algorithm")
@@ -378,6 +391,7 @@ class OfflineSAC(SAC):
             found = f"a {algorithm} model" if isinstance(algorithm, str) else "not a model of sb3_dasp (an SB3 zip?)"
             hint = f"load it with {algorithm}.load" if isinstance(algorithm, str) else "load it with its own class"
             raise ValueError(f"{file} is {found}, not a {cls.__name__} model: {hint}")
+        return data
 
     def save(
         self,
