@@ -179,7 +179,7 @@ class OfflineExperimentManager(ExperimentManager):
       saves ``last_model.zip`` next to ``best_model.zip``.
 
     - without ``-conf`` the configuration is the shipped ``<algo>.yml`` (:data:`HYPERPARAMS_DIR`), and
-      ``-conf NAME.yml`` names a shipped file when no such path exists;
+      ``-conf NAME.yml`` (a bare name) names a shipped file when no such file is in the working directory;
     - ``frame_stack`` and ``--save-replay-buffer`` are refused (and ``main`` refuses an ``-n`` of 0 or below -1);
     - ``-i`` refuses an ``n_critics`` or ``normalize_observations`` other than the saved model's (the algorithm's
       ``load``), and ``policy`` defaults to ``MlpPolicy``.
@@ -203,8 +203,8 @@ class OfflineExperimentManager(ExperimentManager):
         config = kwargs.get("config")
         if config is None:
             self.config = str(HYPERPARAMS_DIR / f"{self.algo}.yml")
-        elif not Path(config).exists() and (HYPERPARAMS_DIR / Path(config).name).is_file():
-            self.config = str(HYPERPARAMS_DIR / Path(config).name)
+        elif Path(config).name == config and not Path(config).exists() and (HYPERPARAMS_DIR / config).is_file():
+            self.config = str(HYPERPARAMS_DIR / config)  # a bare name, not a path: the shipped file of that name
         if self.save_replay_buffer:
             raise ValueError(
                 f"--save-replay-buffer: {ALGORITHMS[self.algo].__name__} trains on its dataset, which the saved zip "

@@ -175,6 +175,8 @@ def test_the_shipped_configurations_are_found(tmp_path: Path) -> None:
     own = tmp_path / "dasp_oos.yml"
     own.write_text("{}")
     assert manager(tmp_path, config=str(own)).config == str(own)  # a path that exists is the user's
+    missing = str(tmp_path / "elsewhere" / "dasp.yml")
+    assert manager(tmp_path, config=missing).config == missing  # a path is never replaced (the zoo reports it)
     assert manager(tmp_path, "sac").config.endswith("rl_zoo3/hyperparams/sac.yml")  # other algorithms: the zoo's
 
 
