@@ -27,6 +27,7 @@ from typing import Any
 
 import optuna
 import rl_zoo3.train
+from rl_zoo3.callbacks import ParallelTrainCallback
 from rl_zoo3.enjoy import enjoy
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
@@ -180,7 +181,8 @@ class OfflineExperimentManager(ExperimentManager):
 
     - without ``-conf`` the configuration is the shipped ``<algo>.yml`` (:data:`HYPERPARAMS_DIR`), and
       ``-conf NAME.yml`` (a bare name) names a shipped file when no such file is in the working directory;
-    - ``frame_stack`` and ``--save-replay-buffer`` are refused (and ``main`` refuses an ``-n`` of 0 or below -1);
+    - ``frame_stack``, ``--save-replay-buffer`` and rl-zoo3's ``ParallelTrainCallback`` are refused (and
+      ``main`` refuses an ``-n`` of 0 or below -1);
     - ``-i`` refuses an ``n_critics`` or ``normalize_observations`` other than the saved model's (the algorithm's
       ``load``), and ``policy`` defaults to ``MlpPolicy``.
 
@@ -254,7 +256,14 @@ class OfflineExperimentManager(ExperimentManager):
             )
         self.dataset = hyperparams["dataset"]
         self.download = hyperparams.get("download", True)
-        return super()._preprocess_hyperparams(hyperparams)
+        processed = super()._preprocess_hyperparams(hyperparams)
+        for callback in processed[2]:
+            if isinstance(callback, ParallelTrainCallback):  # it trains at rollout ends, which offline has none of
+                raise ValueError(
+                    f"callback {type(callback).__name__}: {name} makes its gradient steps itself and has no rollouts, "
+                    "so this callback would stop training altogether: drop it"
+                )
+        return processed
 
     def create_callbacks(self) -> None:
         super().create_callbacks()

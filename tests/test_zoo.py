@@ -212,6 +212,8 @@ def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
     ("hyperparams", "match"),
     [({"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "normalize": True}, "normalize_observations"),
      ({"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "frame_stack": 4}, "frame_stack=4: the dataset's"),
+     ({"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "callback": "rl_zoo3.callbacks.ParallelTrainCallback"},
+      "ParallelTrainCallback: DASP makes its gradient steps itself"),
      ({"n_timesteps": 10}, "name no dataset")],
 )  # fmt: skip
 def test_refused_hyperparams(tmp_path: Path, hyperparams: dict, match: str) -> None:
