@@ -55,9 +55,10 @@ class OOSWrapper(gym.Wrapper):
     """
     Perturb a MuJoCo locomotion episode once, after ``start_step`` agent steps (OOS-MuJoCo).
 
-    The perturbation starts at the end of the agent's ``start_step``-th step, so the observation that step returns,
-    and the agent's next decision, already see its effect (as in OSR, where the policy acts on the observation
-    reached after the freeze).
+    The perturbation starts at the end of the agent's ``start_step``-th step. A freeze happens inside that step, so
+    the observation it returns, and the agent's next decision, already see its effect (as in OSR, where the policy
+    acts on the observation reached after the freeze); a push's force acts from the next step on, so the agent's
+    next decision is made before it has moved the body.
 
     ``"freeze"``: the wrapped env is stepped ``FREEZE_STEPS[level]`` (5 / 10 / 15) extra times with zero actions
     inside the agent's ``start_step``-th step; their rewards are dropped (reported in ``info["oos_dropped_reward"]``)
@@ -227,9 +228,11 @@ def evaluate_oos(
     OOS-MuJoCo evaluation (paper Table 3): score of a policy on the clean env and under each perturbation.
 
     Every condition uses the same ``seed``, hence the same initial states. The decrease is
-    ``100 * (clean - perturbed) / |clean|`` of the score (the paper's formula; ``|clean|`` keeps a drop positive when
-    the clean score is negative; NaN when it is 0). Episodes that end before ``start_step`` are never perturbed:
-    ``perturbed_fraction`` says how many were (a policy that falls early is not tested by OOS-MuJoCo).
+    ``100 * (clean - perturbed) / |clean|`` of the score (the paper's formula, with ``clean`` this model's own clean
+    score on the same seeds, where the paper's Table 3 divides by its standard-benchmark score of Table 1;
+    ``|clean|`` keeps a drop positive when the clean score is negative; NaN when it is 0). Episodes that end before
+    ``start_step`` are never perturbed and count as copies of their clean ones: ``perturbed_fraction`` says how many
+    were perturbed (a policy that falls early is not tested by OOS-MuJoCo).
 
     :param model: Anything with SB3's ``predict``.
     :param env_id: Gymnasium id of a MuJoCo env, e.g. ``"Hopper-v5"``.
