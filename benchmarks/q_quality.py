@@ -5,12 +5,15 @@ discounted return-to-go, for comparing grids that differ in one setting (``--pre
         benchmarks/results/hopper100k-10k benchmarks/results/hopper100k-10k-bf16 --configs sacn dasp
 
 For every finished cell of an SB3 configuration of each grid, ``last_model.zip`` is loaded and its critics are
-evaluated on
-``--states`` dataset transitions (the same ones for every model, drawn with ``--seed``). The return-to-go G of a
-transition is the discounted sum of the rewards to the end of its episode; transitions of truncated episodes whose
-remaining steps carry more than 1% of the discount mass are left out, so G is within 1% of the true discounted
-return of the behaviour policy. Printed and written to ``--out`` (markdown), per grid and configuration over seeds:
-the last normalised score, the min-over-critics Q, its bias ``Q - G`` and its correlation with G.
+evaluated on ``--states`` dataset transitions (the same ones for every model, drawn with ``--seed``). The
+return-to-go G of a transition is the discounted sum of the rewards to the end of its episode; transitions of
+truncated episodes whose missing tail (the steps after the truncation) would carry more than 1% of the discount mass
+are left out, so G is within 1% of the true discounted return of the behaviour policy. Printed and written to
+``--out`` (markdown), per grid and configuration over seeds: the last normalised score, the min-over-critics Q, its
+bias ``Q - G`` and its correlation with G, and the entropy part E of the critics' soft target along the data's
+trajectories (:func:`entropy_to_go`; ``-alpha log pi`` at each next state, which G has no counterpart of) with the
+bias net of it, ``Q - G - E``: a model with a larger entropy coefficient has a lower soft Q without being more
+pessimistic.
 
 ``--episodes N`` also rolls each model's deterministic policy for N episodes in the dataset's environment and
 compares the critics' Q(s, pi(s)) at the states it visits with the discounted return it got from each on (the same
@@ -49,8 +52,8 @@ from sb3_dasp.datasets import resolve_dataset
 
 def discounted_returns(rewards: np.ndarray, terminated: bool, gamma: float) -> np.ndarray:
     """The discounted return from each step of an episode on, for the steps where it is within 1% of the true one:
-    every step of a terminated episode, and of a truncated one those whose remaining steps carry more than 1% of the
-    discount mass.
+    every step of a terminated episode, and of a truncated one those with enough steps after them that the missing
+    tail would carry less than 1% of the discount mass (``gamma ** steps_left < 0.01``).
 
     :param rewards: the episode's rewards
     :param terminated: whether it ended in a termination (not a truncation)
@@ -67,21 +70,80 @@ def discounted_returns(rewards: np.ndarray, terminated: bool, gamma: float) -> n
     return discounted[:keep]
 
 
-def returns_to_go(dataset: minari.MinariDataset, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+#: An episode of the data as :func:`entropy_to_go` needs it: its observations (one more than its steps), whether
+#: it ended in a termination, and how many of its first transitions :func:`returns_to_go` kept.
+Trajectory = tuple[np.ndarray, bool, int]
+
+
+def returns_to_go(
+    dataset: minari.MinariDataset, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Trajectory]]:
     """Observations, actions (in the critics' [-1, 1] scale) and discounted returns-to-go of the transitions whose
-    return-to-go is within 1%.
+    return-to-go is within 1%, and the episodes they come from.
 
     :param dataset: the Minari dataset
     :param gamma: discount factor
-    :return: ``(observations, actions, returns)`` of the kept transitions
+    :return: ``(observations, actions, returns, trajectories)``: the kept transitions, episode after episode, and
+        each episode's :data:`Trajectory`
     """
-    observations, actions, returns = [], [], []
+    observations, actions, returns, trajectories = [], [], [], []
     for episode in dataset.iterate_episodes():
-        kept = discounted_returns(np.asarray(episode.rewards, dtype=np.float64), bool(episode.terminations[-1]), gamma)
+        terminated = bool(episode.terminations[-1])
+        kept = discounted_returns(np.asarray(episode.rewards, dtype=np.float64), terminated, gamma)
         observations.append(episode.observations[: len(kept)])
         actions.append(scale_actions(np.asarray(episode.actions[: len(kept)]), dataset.action_space))
         returns.append(kept)
-    return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns)
+        trajectories.append((np.asarray(episode.observations), terminated, len(kept)))
+    return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns), trajectories
+
+
+def entropy_coefficient(model: OfflineSAC) -> float:
+    """The entropy coefficient the critics' target uses: the learned one, or the fixed ``ent_coef``."""
+    if model.ent_coef_optimizer is not None:
+        return float(model.log_ent_coef.detach().exp().item())
+    return float(model.ent_coef_tensor.item())
+
+
+def entropy_to_go(model: OfflineSAC, trajectories: list[Trajectory], gamma: float, seed: int) -> np.ndarray:
+    """The entropy part of the critics' soft target, summed along each kept transition's own data trajectory.
+
+    The critics learn a soft Q: their target ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))`` adds
+    ``-alpha log pi`` at every next state, which the data's return-to-go G has no counterpart of. For the transition
+    at step t this is ``E_t = sum_{k >= t} gamma^(k - t + 1) (1 - d_k) (-alpha log pi(a_k'|s_{k+1}))`` with one
+    ``a_k' ~ pi(.|s_{k+1})`` per state, over the episode's remaining steps (cut at its end, as G): comparing Q with
+    ``G + E`` takes the entropy bonus out of the bias, along the data's states.
+
+    :param model: the model (its actor and its entropy coefficient)
+    :param trajectories: the data's episodes, from :func:`returns_to_go`
+    :param gamma: discount factor
+    :param seed: seed of the actions' draw
+    :return: ``E`` of the kept transitions, in :func:`returns_to_go`'s order
+    """
+    alpha = entropy_coefficient(model)
+    next_states = np.concatenate([observations[1:] for observations, _, _ in trajectories])
+    model.policy.set_training_mode(False)
+    generator_state = th.random.get_rng_state()
+    th.manual_seed(seed)
+    with th.no_grad():
+        log_probs = [
+            model.actor.action_log_prob(th.as_tensor(chunk, dtype=th.float32, device=model.device))[1]
+            for chunk in np.array_split(next_states, max(1, len(next_states) // 65536))
+        ]
+    th.random.set_rng_state(generator_state)
+    bonus = -alpha * th.cat(log_probs).cpu().numpy().astype(np.float64)
+    parts, start = [], 0
+    for observations, terminated, keep in trajectories:
+        steps = len(observations) - 1
+        episode_bonus = bonus[start : start + steps].copy()
+        start += steps
+        if terminated:
+            episode_bonus[-1] = 0.0  # (1 - d) = 0: the last target bootstraps nothing
+        to_go, running = np.zeros(steps), 0.0
+        for t in range(steps - 1, -1, -1):
+            running = gamma * (episode_bonus[t] + running)
+            to_go[t] = running
+        parts.append(to_go[:keep])
+    return np.concatenate(parts)
 
 
 def own_episodes(
@@ -140,24 +202,32 @@ def grid_cells(grid: Path, unfinished: bool) -> list[tuple[Path, dict[str, Any]]
 
 
 def critic_fit(
-    model: OfflineSAC, observations: np.ndarray, actions: np.ndarray, returns: np.ndarray
+    model: OfflineSAC,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    returns: np.ndarray,
+    entropy: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Min-over-critics Q of the transitions against their returns-to-go.
 
+    :param entropy: the entropy part of the soft target at each transition (:func:`entropy_to_go`), if known
     :return: mean Q, mean G, mean bias ``Q - G`` and the Pearson correlation of Q and G (NaN where either is
-        constant, as over a one-step episode)
+        constant, as over a one-step episode); with ``entropy`` also its mean and the bias net of it, ``Q - G - E``
     """
     model.policy.set_training_mode(False)
     with th.no_grad():
         obs = th.as_tensor(observations, dtype=th.float32, device=model.device)
         act = th.as_tensor(actions, dtype=th.float32, device=model.device)
         q = model.critic(obs, act).min(dim=0).values.cpu().numpy().astype(np.float64)
-    return {
+    fit = {
         "q": float(q.mean()),
         "return": float(returns.mean()),
         "bias": float((q - returns).mean()),
         "corr": float(np.corrcoef(q, returns)[0, 1]) if min(q.std(), returns.std()) > 0 else math.nan,
     }
+    if entropy is not None:
+        fit.update(entropy=float(entropy.mean()), bias_soft=float((q - returns - entropy).mean()))
+    return fit
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -192,19 +262,21 @@ def main(argv: list[str] | None = None) -> str:
     if not cells:
         raise SystemExit(f"No SB3 cells with configs {args.configs} in {args.grids}")
 
-    data: dict[tuple[str, float], tuple[np.ndarray, ...]] = {}
+    data: dict[tuple[str, float], tuple[np.ndarray, np.ndarray, np.ndarray, list[Trajectory], np.ndarray]] = {}
     rows: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
     envs: dict[str, gym.Env] = {}  # the environment of each dataset, for --episodes
     for grid, folder, result in cells:
         model = load_cell_model(folder, result["config"])
         key = (result["dataset"], model.gamma)
         if key not in data:
-            observations, actions, returns = returns_to_go(
+            observations, actions, returns, trajectories = returns_to_go(
                 resolve_dataset(result["dataset"], download=False), model.gamma
             )
             pick = np.random.default_rng(args.seed).choice(len(returns), min(args.states, len(returns)), replace=False)
-            data[key] = observations[pick], actions[pick], returns[pick]
-        fit = critic_fit(model, *data[key])
+            data[key] = observations[pick], actions[pick], returns[pick], trajectories, pick
+        observations, actions, returns, trajectories, pick = data[key]
+        entropy = entropy_to_go(model, trajectories, model.gamma, args.seed)[pick]
+        fit = critic_fit(model, observations, actions, returns, entropy)
         if args.episodes:
             if result["dataset"] not in envs:
                 envs[result["dataset"]] = gym.make(resolve_dataset(result["dataset"], download=False).env_spec)
@@ -221,8 +293,9 @@ def main(argv: list[str] | None = None) -> str:
         f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
         "",
         "| Grid | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
-        "| Corr(Q, G) |" + (" Q on own episodes | their return | Bias | Corr |" if args.episodes else ""),
-        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if args.episodes else ""),
+        "| Corr(Q, G) | Entropy part E | Q - G - E |"
+        + (" Q on own episodes | their return | Bias | Corr |" if args.episodes else ""),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if args.episodes else ""),
     ]
     if args.episodes:
         lines[4:4] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
@@ -234,7 +307,8 @@ def main(argv: list[str] | None = None) -> str:
             f"| {grid} | {precision} | {config} | {len(fits)} | {'/'.join(str(int(n)) for n in column['steps'])} | "
             f"{mean_std(column['score'])} | "
             f"{mean_std(column['q'])} | {mean_std(column['return'])} | {mean_std(column['bias'])} | "
-            f"{mean_std(column['corr'], digits=2)} |{own}"
+            f"{mean_std(column['corr'], digits=2)} | {mean_std(column['entropy'])} | {mean_std(column['bias_soft'])} |"
+            f"{own}"
         )
     report = "\n".join(lines) + "\n"
     with atomic_write(out, "w") as file:

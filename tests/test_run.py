@@ -235,7 +235,8 @@ def test_workers_and_oos(hopper_ids, tmp_path):
         q_quality.main([str(out), "--configs", "dasp", "--out", str(tmp_path / "none.md")])
     text = q_quality.main([str(out), "--states", "50", "--episodes", "1", "--out", str(tmp_path / "own.md")])
     row = next(line for line in text.splitlines() if line.startswith(f"| {out} |"))
-    assert "| Q on own episodes | their return | Bias | Corr |" in text and row.count("|") == 15
+    assert "| Entropy part E | Q - G - E | Q on own episodes | their return | Bias | Corr |" in text
+    assert row.count("|") == 17
     with pytest.raises(SystemExit):
         q_quality.main([str(out), "--episodes", "-1", "--out", str(tmp_path / "bad.md")])
 
@@ -261,17 +262,34 @@ def test_own_episodes_returns(hopper_ids):
 
 def test_returns_to_go(hopper_ids):
     dataset = minari.load_dataset(hopper_ids[0])
-    observations, actions, returns = q_quality.returns_to_go(dataset, gamma=0.9)
+    observations, actions, returns, trajectories = q_quality.returns_to_go(dataset, gamma=0.9)
     episode = next(dataset.iterate_episodes())
     assert episode.terminations[-1]  # a random hopper falls: every step of the episode is kept
     expected = sum(0.9**t * r for t, r in enumerate(episode.rewards))
     assert returns[0] == pytest.approx(expected)
     np.testing.assert_array_equal(observations[0], episode.observations[0])
-    assert len(observations) == len(actions) == len(returns) <= dataset.total_steps
+    assert len(observations) == len(actions) == len(returns) == sum(keep for *_, keep in trajectories)
+    assert len(returns) <= dataset.total_steps and len(trajectories) == dataset.total_episodes
     wide = collect("ToyChainWide-v0", "test/chain/wide-v0", n_steps=50)  # actions in [-4, 4]: the critics' scale
-    _, actions, _ = q_quality.returns_to_go(wide, gamma=0.9)
+    _, actions, _, _ = q_quality.returns_to_go(wide, gamma=0.9)
     raw = np.concatenate([episode.actions for episode in wide.iterate_episodes()])
     np.testing.assert_allclose(actions, raw / 4, rtol=1e-6, atol=1e-7)
+
+
+def test_entropy_to_go_is_the_soft_targets_entropy_bonus_along_the_data(hopper_dataset):
+    model = SACN("MlpPolicy", dataset=hopper_dataset, ent_coef=0.5, n_critics=2, batch_size=16,
+                 policy_kwargs=dict(net_arch=[8]), seed=0)  # fmt: skip
+    rng = np.random.default_rng(0)
+    first, second = rng.normal(size=(4, 11)).astype(np.float32), rng.normal(size=(3, 11)).astype(np.float32)
+    trajectories = [(first, True, 3), (second, False, 1)]  # a terminated episode of 3 steps, a truncated one of 2
+    entropy = q_quality.entropy_to_go(model, trajectories, 0.9, seed=0)
+    th.manual_seed(0)
+    with th.no_grad():
+        log_prob = model.actor.action_log_prob(th.as_tensor(np.concatenate([first[1:], second[1:]])))[1].numpy()
+    h = -0.5 * log_prob.astype(np.float64)  # -alpha log pi at each next state
+    expected = [0.9 * h[0] + 0.81 * h[1], 0.9 * h[1], 0.0, 0.9 * h[3] + 0.81 * h[4]]  # no bonus after a termination
+    np.testing.assert_allclose(entropy, expected, rtol=1e-6)
+    assert q_quality.entropy_coefficient(model) == 0.5
 
 
 def test_oos_table_leaves_out_unperturbed_seeds():
