@@ -1,7 +1,8 @@
 """The grid of a benchmark run: its cells (dataset x configuration x seed), how they run, and their result files.
 
 A cell trains one configuration on one dataset with one seed at the run's gradient budget, evaluating it on the
-dataset's environment every ``eval_freq`` steps (:func:`run_cell`), each evaluation's episodes seeded by its step.
+dataset's environment every ``eval_freq`` steps (:func:`run_cell`), each evaluation's episodes seeded by its step
+(``10000 + seed + step``; the TD3+BC anchor's env is seeded once, ``10000 + seed``, and its stream carries on).
 Its result is written atomically to ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` when it ends, with the
 models and ``evaluations.npz`` beside it; a cell with that file is skipped, so a run resumes where it stopped
 (:func:`run_grid`). A cell of an SB3 configuration stopped mid-way (the machine went, the session ended) goes on

@@ -21,7 +21,8 @@ A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>
 ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where
 it stopped, and a cell of an SB3 configuration stopped mid-way goes on from its last evaluation's model, ending as
 it would have if never stopped (``cell_settings.json`` holds the settings it started with; other ones, or none, are
-refused). Each evaluation's episodes are seeded by its step. ``--extend`` takes cells finished at a smaller
+refused). Each evaluation's episodes are seeded by its step (``10000 + seed + step``; TD3+BC's env is seeded once, at
+``10000 + seed``). ``--extend`` takes cells finished at a smaller
 ``--budget`` on to the new one the same way, as if the run had had the larger budget from the start. Cells run in
 ``--workers`` spawned processes (``--threads`` torch threads each, 1 by default), or as tasks of a Ray cluster with
 ``--ray ADDRESS`` (``local`` starts one here; the ``ray`` extra): its nodes need the repository and the datasets at

@@ -8,11 +8,12 @@ For trained DASP models (agent zips) and their dataset, on a batch of dataset tr
   changes these figures little.)
 - the critic term: at the model's K perturbations s_hat of each state within ``q_smooth_eps`` (Q smoothing's), with
   the dataset action, how far ``dasp_critic_lambda`` times the critic penalty lowers Q smoothing's reference
-  Q_i(s, a) (mean over the perturbations), against the mean |Q_i(s_hat, a) - Q_i(s, a)| that RORL's smoothing acts
-  on (over members and perturbations) and the mean Q_i(s, a). A shift many times that gap means the DASP model,
-  not the critics, sets what Q at a perturbed state is pulled to. Whether that moves the critics is the norm of
-  the gradient, with respect to the critics' parameters, of one step's weighted ``q_smooth`` term with the DASP
-  critic term and without it (the same perturbations), against the ``td`` term's (a batch of the model's batch
+  Q_i(s, a) (mean over the perturbations; the reference is the live Q_i(s, a), so the shift moves the gap the term
+  drives Q_i(s_hat, a) - Q_i(s, a) toward, pulling both), against the mean |Q_i(s_hat, a) - Q_i(s, a)| that RORL's
+  smoothing acts on (over members and perturbations) and the mean Q_i(s, a). A shift many times that gap means the
+  DASP model, not the critics, sets what Q at a perturbed state is pulled to. Whether that moves the critics is the
+  norm of the gradient, with respect to the critics' parameters, of one step's weighted ``q_smooth`` term with the
+  DASP critic term and without it (the same perturbations), against the ``td`` term's (a batch of the model's batch
   size, as a step computes them; no parameter changes).
 
 Results are printed and appended to ``--out`` (JSON lines).
