@@ -221,9 +221,10 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     :param settings: Run settings.
     :return: The cell's result: settings, ``evaluations`` (step, returns, normalised scores), ``resumed_from``
         (the step a stopped cell went on from, 0 for one run in one go), ``train_seconds`` and
-        ``steps_per_second`` (of the steps trained by this call), ``cell_train_seconds`` and
-        ``cell_steps_per_second`` (over all the cell's runs; None when its earlier runs' time is unknown) and, with
-        ``settings.oos``, the rows of ``evaluate_oos``.
+        ``steps_per_second`` (of the steps trained by this call, over its wall time from before the model is built:
+        loading the data, the DASP model's pretraining, the evaluations, the saves and any pause included),
+        ``cell_train_seconds`` and ``cell_steps_per_second`` (over all the cell's runs; None when its earlier runs'
+        time is unknown) and, with ``settings.oos``, the rows of ``evaluate_oos``.
     """
     th.set_num_threads(settings.threads)
     if settings.datasets_path:
