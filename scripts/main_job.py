@@ -38,6 +38,11 @@ def get_dataset(dataset_id: str, collect_size: int, seed: int) -> tuple[minari.M
         print(f"{dataset_id} is neither stored locally nor downloadable here: using a local dataset instead.")
     if LOCAL_ID in minari.list_local_datasets():
         dataset = resolve_dataset(LOCAL_ID, download=False)
+        if dataset.total_steps != collect_size:
+            print(
+                f"Note: {LOCAL_ID} was built earlier with {dataset.total_steps} transitions, not --collect "
+                f"{collect_size}: it is used as it is (delete it with `minari delete {LOCAL_ID}` to rebuild it)."
+            )
         return dataset, f"{LOCAL_ID}, built earlier on this machine ({dataset.total_steps} transitions)"
     print(f"Building {LOCAL_ID}: {collect_size} transitions of the shipped medium Hopper-v5 policy ...")
     dataset = collect("Hopper-v5", LOCAL_ID, policy="medium", size=collect_size, seed=seed)
@@ -49,7 +54,9 @@ def main() -> None:
     parser.add_argument("--dataset", default="mujoco/hopper/medium-v0", help="Minari dataset id")
     parser.add_argument("--steps", type=int, default=8_000, help="gradient steps of offline RL")
     parser.add_argument("--pretrain-steps", type=int, default=3_000, help="gradient steps of DASP pretraining")
-    parser.add_argument("--collect", type=int, default=100_000, help="transitions of the local fallback dataset")
+    parser.add_argument(
+        "--collect", type=int, default=1_000_000, help="transitions of the local fallback dataset (D4RL's size)"
+    )
     parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
     parser.add_argument(
         "--num-samples", type=int, default=2, help="perturbations per state of the RORL and DASP terms (preset: 20)"

@@ -12,10 +12,10 @@ MAIN_JOB = Path(__file__).resolve().parents[1] / "scripts" / "main_job.py"
 TINY = ["--steps", "30", "--pretrain-steps", "20", "--collect", "1000", "--episodes", "2"]
 
 
-def run_main_job(out: Path, datasets: Path) -> subprocess.CompletedProcess:
+def run_main_job(out: Path, datasets: Path, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "MINARI_DATASETS_PATH": str(datasets)}
     return subprocess.run(
-        [sys.executable, str(MAIN_JOB), *TINY, "--out", str(out)], env=env, capture_output=True, text=True
+        [sys.executable, str(MAIN_JOB), *TINY, *args, "--out", str(out)], env=env, capture_output=True, text=True
     )
 
 
@@ -33,3 +33,6 @@ def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
 
     again = run_main_job(tmp_path / "a", tmp_path / "minari-a")
     assert again.returncode != 0 and f"{tmp_path / 'a'}.zip exists" in again.stderr
+    other_size = run_main_job(tmp_path / "c", tmp_path / "minari-a", "--collect", "2000", "--steps", "1")
+    assert other_size.returncode == 0, other_size.stderr
+    assert "built earlier with 1000 transitions, not --collect 2000: it is used as it is" in other_size.stdout
