@@ -1,12 +1,16 @@
 """The main job: train DASP offline on a Hopper dataset with the authors' hopper-medium settings, evaluate it, save it.
 
 It uses the Minari dataset given by ``--dataset`` when it is stored locally or can be downloaded; on a machine
-with no network it builds ``local/hopper/medium-v0`` instead, from the medium-level Hopper-v5 behaviour policy
-shipped with the package, and says so. It prints the dataset used, the normalised score (D4RL scale) and where
-the model and a JSON summary were written.
+with no network it builds ``local/hopper/medium-v0`` instead (1M transitions, D4RL's size), from the medium-level
+Hopper-v5 behaviour policy shipped with the package, and says so. It prints the dataset used, the settings, the
+normalised score (D4RL scale) and where the model and a JSON summary were written.
 
-    python scripts/main_job.py                       # about 10 minutes on 2 CPU cores with AMX, 26 without
-    python scripts/main_job.py --steps 3000000 --pretrain-steps 100000 --num-samples 20   # the paper's run
+The settings are the authors' hopper-medium preset with K = 2 perturbations per state, the residual forward model
+and ``dasp_alpha=1``: the variant that passes the validity study, at the weight that learned past the data on 1M
+transitions (``benchmarks/RESULTS.md``; the package's default DASP model is chosen by measurement in #17).
+
+    python scripts/main_job.py                       # about 25 minutes on 2 CPU cores without AMX
+    python scripts/main_job.py --steps 3000000 --pretrain-steps 100000 --num-samples 20 --alpha 10   # the paper's run
 """
 
 from __future__ import annotations
@@ -53,13 +57,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dataset", default="mujoco/hopper/medium-v0", help="Minari dataset id")
     parser.add_argument("--steps", type=int, default=8_000, help="gradient steps of offline RL")
-    parser.add_argument("--pretrain-steps", type=int, default=3_000, help="gradient steps of DASP pretraining")
+    parser.add_argument("--pretrain-steps", type=int, default=30_000, help="gradient steps of DASP pretraining")
     parser.add_argument(
         "--collect", type=int, default=1_000_000, help="transitions of the local fallback dataset (D4RL's size)"
     )
     parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
     parser.add_argument(
         "--num-samples", type=int, default=2, help="perturbations per state of the RORL and DASP terms (preset: 20)"
+    )
+    parser.add_argument(
+        "--forward-model",
+        default="residual",
+        choices=["latent", "residual"],
+        help="the DASP model's forward model (residual: the one that passes the validity study; latent: the paper's)",
+    )
+    parser.add_argument(
+        "--alpha", type=float, default=1.0, help="weight of the DASP actor term, dasp_alpha (the preset's: 10)"
     )
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
     parser.add_argument("--seed", type=int, default=0)
@@ -71,19 +84,21 @@ def main() -> None:
     start = time.time()
     dataset, source = get_dataset(args.dataset, args.collect, args.seed)
     print(f"Data: {source}")
-    settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples}
+    settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples, "dasp_alpha": args.alpha}
     model = DASP(
         "MlpPolicy",
         dataset=dataset,
         **settings,
+        policy_kwargs=dict(dasp_forward_model=args.forward_model),
         dasp_pretrain_steps=args.pretrain_steps,
         precision=args.precision,
         seed=args.seed,
         verbose=0,
     )
     print(
-        f"Training DASP ({PRESET} preset, K={args.num_samples}): {args.pretrain_steps} pretraining + {args.steps} "
-        f"RL gradient steps ({model.resolved_precision}, {th.get_num_threads()} threads)"
+        f"Training DASP ({PRESET} preset, K={args.num_samples}, dasp_alpha={args.alpha}, {args.forward_model} forward "
+        f"model): {args.pretrain_steps} pretraining + {args.steps} RL gradient steps ({model.resolved_precision}, "
+        f"{th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
     eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
@@ -91,7 +106,10 @@ def main() -> None:
     model.save(args.out)
     summary = {
         "data": source,
-        "settings": f"preset {PRESET} with num_samples={args.num_samples}",
+        "settings": (
+            f"preset {PRESET} with num_samples={args.num_samples}, dasp_alpha={args.alpha}, "
+            f"dasp_forward_model={args.forward_model!r}"
+        ),
         "gradient_steps": args.steps,
         "dasp_pretrain_steps": args.pretrain_steps,
         "precision": model.resolved_precision,
