@@ -10,7 +10,7 @@ and ``dasp_alpha=1``: the variant that passes the validity study, at the weight 
 transitions (``benchmarks/RESULTS.md``; the package's default DASP model is chosen by measurement in #17).
 
     python scripts/main_job.py                       # about 25 minutes on 2 CPU cores without AMX
-    python scripts/main_job.py --steps 3000000 --pretrain-steps 100000 --num-samples 20 --alpha 10   # the paper's run
+    python scripts/main_job.py --steps 3000000 --num-samples 20   # the authors' budget and K
 """
 
 from __future__ import annotations
