@@ -35,6 +35,7 @@ from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from sb3_dasp import ALGORITHMS
+from sb3_dasp.common.offline_sac import ONLINE_ONLY_KEYS
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback
 from sb3_dasp.presets import apply_preset
@@ -42,24 +43,6 @@ from sb3_dasp.presets import apply_preset
 #: The algorithms whose hyperparameters may name a ``preset`` (:mod:`sb3_dasp.presets`).
 PRESET_ALGOS = ("rorl", "dasp")
 
-#: Hyperparameters of online off-policy algorithms (SB3's SAC and its zoo configurations) that have no meaning
-#: offline: DASP trains on a fixed dataset and never steps the environment. They are dropped with a warning.
-ONLINE_ONLY_KEYS = (
-    "buffer_size",
-    "learning_starts",
-    "train_freq",
-    "gradient_steps",
-    "noise_type",
-    "noise_std",
-    "optimize_memory_usage",
-    "replay_buffer_class",
-    "replay_buffer_kwargs",
-    "use_sde",
-    "sde_sample_freq",
-    "use_sde_at_warmup",
-    "n_steps",
-    "action_noise",
-)
 #: The YAML files the package ships, one per algorithm (``<algo>.yml``) and ``dasp_oos.yml``.
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 

@@ -351,6 +351,50 @@ def test_bad_arguments(algo, hopper_dataset, kwargs, match):
         algo("MlpPolicy", dataset=hopper_dataset, **{**SMALL, **kwargs})
 
 
+@algos
+def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hopper_dataset, tmp_path):
+    make(algo, hopper_dataset).save(tmp_path / "model")
+    for kwargs, match in BAD[algo]:  # those that load() can change: not the networks' nor the dataset's
+        if not {"policy_kwargs", "n_critics", "batch_size"} & kwargs.keys():
+            with pytest.raises(ValueError, match=re.escape(match)):
+                algo.load(tmp_path / "model", **kwargs)
+    with open(tmp_path / "model.zip", "rb") as file, pytest.raises(ValueError, match="gamma=2.0"):
+        algo.load(file, gamma=2.0)  # a file object is checked once loaded
+    with pytest.raises(TypeError, match=r"load\(\) got gama, which is no setting of .* \(did you mean gamma\?\)"):
+        algo.load(tmp_path / "model", gama=0.9)
+    with open(tmp_path / "model.zip", "rb") as file, pytest.raises(TypeError, match="got gama, which is no setting"):
+        algo.load(file, gama=0.9)
+    # what rl-zoo3's enjoy passes: an unused online setting, and a learning rate of 0 as a custom object
+    model = algo.load(tmp_path / "model", custom_objects={"learning_rate": 0.0}, seed=3, buffer_size=1)
+    assert model.learning_rate == 0.0 and model.seed == 3
+    assert algo.load(tmp_path / "model", gamma=0.9, verbose=0, tensorboard_log=None).gamma == 0.9
+
+
+def test_the_beta_schedule_is_checked_on_load_against_the_saved_start_value(hopper_dataset, tmp_path):
+    make(RORL, hopper_dataset, q_ood_uncertainty_reg=1.0, q_ood_uncertainty_reg_min=0.5).save(tmp_path / "model")
+    with pytest.raises(ValueError, match="q_ood_uncertainty_reg_min=1.5 is above the start value"):
+        RORL.load(tmp_path / "model", q_ood_uncertainty_reg_min=1.5)
+    assert RORL.load(tmp_path / "model", q_ood_uncertainty_reg_min=0.8).q_ood_uncertainty_reg_min == 0.8
+    make(DASP, hopper_dataset, policy_kwargs=dict(net_arch=[32, 32], dasp_model="authors")).save(tmp_path / "dasp")
+    with pytest.raises(ValueError, match="dasp_tau=0.5 is the score threshold of the paper's DASP model"):
+        DASP.load(tmp_path / "dasp", dasp_tau=0.5)  # known only once the policy's settings are loaded
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(train_freq=1), r"SACN\(\) got the online SAC setting train_freq, which SACN has no use for: .* drop it"),
+        (dict(buffer_size=10, learning_starts=0), "online SAC settings buffer_size, learning_starts, .* drop them"),
+        (dict(num_samples=2), r"num_samples, which is no setting of SACN \(a setting of RORL, DASP: use one of them\)"),
+        (dict(n_critic=2), r"n_critic, which is no setting of SACN \(did you mean n_critics\?\)"),
+        (dict(zzz=1), r"zzz, which is no setting of SACN \(its settings: batch_size, dataset, "),
+    ],
+)
+def test_online_and_unknown_settings_are_refused_with_the_setting_meant(hopper_dataset, kwargs, match):
+    with pytest.raises(TypeError, match=match):
+        make(SACN, hopper_dataset, **kwargs)
+
+
 def test_learn_refuses_a_negative_budget_and_set_dataset_a_dataset_smaller_than_a_batch(hopper_dataset):
     model = make(SACN, hopper_dataset)
     with pytest.raises(ValueError, match="total_timesteps=-1 must be a number >= 0"):

@@ -19,8 +19,9 @@ import yaml
 from optuna.trial import TrialState
 
 from sb3_dasp import ALGORITHMS, DASP
+from sb3_dasp.common.offline_sac import ONLINE_ONLY_KEYS
 from sb3_dasp.presets import apply_preset
-from sb3_dasp.zoo import HYPERPARAMS_DIR, ONLINE_ONLY_KEYS, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
+from sb3_dasp.zoo import HYPERPARAMS_DIR, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect
 
 #: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).
