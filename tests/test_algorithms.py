@@ -388,11 +388,21 @@ def test_the_beta_schedule_is_checked_on_load_against_the_saved_start_value(hopp
         (dict(num_samples=2), r"num_samples, which is no setting of SACN \(a setting of RORL, DASP: use one of them\)"),
         (dict(n_critic=2), r"n_critic, which is no setting of SACN \(did you mean n_critics\?\)"),
         (dict(zzz=1), r"zzz, which is no setting of SACN \(its settings: batch_size, dataset, "),
+        (dict(stats_window_size=10), "online SAC setting stats_window_size"),
     ],
 )
 def test_online_and_unknown_settings_are_refused_with_the_setting_meant(hopper_dataset, kwargs, match):
     with pytest.raises(TypeError, match=match):
         make(SACN, hopper_dataset, **kwargs)
+
+
+def test_targets_move_by_tau_every_target_update_interval(hopper_dataset):
+    model = make(SACN, hopper_dataset, tau=1.0, target_update_interval=2)
+    initial = flat_params(model.critic_target)
+    model.learn(1)
+    assert th.equal(flat_params(model.critic_target), initial)
+    model.learn(1, reset_num_timesteps=False)
+    assert th.equal(flat_params(model.critic_target), flat_params(model.critic))  # tau 1: a copy
 
 
 def test_learn_refuses_a_negative_budget_and_set_dataset_a_dataset_smaller_than_a_batch(hopper_dataset):

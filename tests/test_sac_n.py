@@ -36,6 +36,33 @@ def test_critic_ensemble_is_one_batched_module(hopper_dataset):
     assert [m.out_features for m in model.actor.latent_pi if isinstance(m, th.nn.Linear)] == [256, 256, 256]
 
 
+def test_policy_kwargs_shape_actor_and_critics_as_in_sb3(hopper_dataset):
+    kwargs = dict(
+        net_arch=dict(pi=[16], qf=[24, 8]),
+        activation_fn=th.nn.Tanh,
+        share_features_extractor=True,
+        optimizer_class=th.optim.SGD,
+    )
+    model = SACN("MlpPolicy", dataset=hopper_dataset, precision="fp32", **{**SMALL, "policy_kwargs": kwargs})
+    layers = [m for m in model.critic.modules() if isinstance(m, EnsembleLinear)]
+    assert [tuple(layer.weight.shape) for layer in layers] == [(2, 14, 24), (2, 24, 8), (2, 8, 1)]
+    assert [m.out_features for m in model.actor.latent_pi if isinstance(m, th.nn.Linear)] == [16]
+    assert any(isinstance(m, th.nn.Tanh) for m in model.actor.latent_pi)
+    obs, actions = th.randn(4, 11), th.rand(4, 3) * 2 - 1
+    model.policy.set_observation_stats(np.zeros(11), np.ones(11))  # the extractor is then the identity
+    x = th.cat([obs, actions], dim=-1).expand(2, -1, -1)
+    for layer in layers[:-1]:
+        x = th.tanh(x @ layer.weight + layer.bias)
+    th.testing.assert_close(model.critic(obs, actions), (x @ layers[-1].weight + layers[-1].bias).squeeze(-1))
+    assert model.critic.features_extractor is model.actor.features_extractor
+    assert all(isinstance(opt, th.optim.SGD) for opt in (model.actor.optimizer, model.critic.optimizer))
+
+
+def test_gsde_only_policy_arguments_are_warned_about(hopper_dataset):
+    with pytest.warns(UserWarning, match=r"log_std_init=-1, clip_mean=3.0: they shape gSDE's exploration noise only"):
+        SACN("MlpPolicy", dataset=hopper_dataset, **{**SMALL, "policy_kwargs": dict(log_std_init=-1, clip_mean=3.0)})
+
+
 def test_actor_samples_as_sb3_squashed_gaussian(hopper_dataset):
     model = SACN("MlpPolicy", dataset=hopper_dataset, **SMALL)
     obs = model.replay_buffer.sample(64).observations

@@ -60,6 +60,7 @@ ONLINE_ONLY_KEYS = (
     "use_sde_at_warmup",
     "n_steps",
     "action_noise",
+    "stats_window_size",  # the window of rollout episodes' statistics: offline training has no rollouts
 )
 #: Constructor arguments that ``load`` does not check again: objects, places and verbosity, not settings.
 _UNCHECKED_ON_LOAD = frozenset(
@@ -148,7 +149,6 @@ class OfflineSAC(SAC):
     :param precision: ``"auto"`` (bf16 where it is fast: AMX CPUs and bf16 GPUs; fp32 elsewhere), ``"fp32"`` or
         ``"bf16"`` (bf16 matmuls; fp32 weights, optimiser state, output layers, targets and losses)
     :param download: download a dataset id that is not stored locally from Minari's remote
-    :param stats_window_size: window size of the rollout logging
     :param tensorboard_log: log location for tensorboard (None: no logging)
     :param policy_kwargs: additional arguments for the policy
     :param verbose: 0 no output, 1 info, 2 debug
@@ -181,7 +181,6 @@ class OfflineSAC(SAC):
         normalize_observations: bool = False,
         precision: str = "auto",
         download: bool = True,
-        stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -238,7 +237,6 @@ class OfflineSAC(SAC):
             ent_coef=ent_coef,
             target_update_interval=target_update_interval,
             target_entropy=target_entropy,
-            stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,
             verbose=verbose,

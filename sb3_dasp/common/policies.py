@@ -4,6 +4,7 @@ critic ensemble, with dataset-statistics observation normalisation."""
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, NamedTuple, cast
 
 import numpy as np
@@ -21,6 +22,8 @@ from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
 DEFAULT_NET_ARCH = [256, 256, 256]
 #: The range of the actor's log std: (-5, 2), as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_LOG_STD_BOUNDS = (-5.0, 2.0)
+#: SB3's SACPolicy arguments that shape only gSDE's noise, with SB3's defaults: another value is warned about.
+GSDE_ONLY_DEFAULTS: dict[str, Any] = {"log_std_init": -3, "use_expln": False, "clip_mean": 2.0}
 #: Initialisations of actor and critics: ``"pytorch"`` (``nn.Linear``'s default) or ``"authors"`` (the RORL and DASP
 #: code's, see :func:`init_actor_like_authors` and :func:`init_critic_like_authors`).
 WEIGHT_INITS = ("pytorch", "authors")
@@ -168,9 +171,11 @@ class OfflineSACPolicy(SACPolicy):
     :param activation_fn: activation function
     :param use_sde: must be False (SB3 passes it): gSDE is exploration noise for environment rollouts, which
         offline training never makes
-    :param log_std_init: initial log std (gSDE only, as in SB3: unused)
-    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused)
-    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it)
+    :param log_std_init: initial log std (gSDE only, as in SB3: unused; another value is warned about)
+    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused; another
+        value is warned about)
+    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it; another value is warned
+        about)
     :param features_extractor_class: features extractor (default: flatten and normalise with dataset statistics)
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255
@@ -199,9 +204,9 @@ class OfflineSACPolicy(SACPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
-        log_std_init: float = -3,
-        use_expln: bool = False,
-        clip_mean: float = 2.0,
+        log_std_init: float = GSDE_ONLY_DEFAULTS["log_std_init"],
+        use_expln: bool = GSDE_ONLY_DEFAULTS["use_expln"],
+        clip_mean: float = GSDE_ONLY_DEFAULTS["clip_mean"],
         features_extractor_class: type[BaseFeaturesExtractor] = NormalizedFlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
@@ -214,6 +219,14 @@ class OfflineSACPolicy(SACPolicy):
     ):
         if use_sde:
             raise ValueError(f"use_sde={use_sde!r}: {SDE_REFUSAL.format(name='offline training')}")
+        gsde_only = {"log_std_init": log_std_init, "use_expln": use_expln, "clip_mean": clip_mean}
+        changed = [f"{key}={value!r}" for key, value in gsde_only.items() if value != GSDE_ONLY_DEFAULTS[key]]
+        if changed:  # SB3 ignores them without a word when use_sde is False
+            warnings.warn(
+                f"policy_kwargs {', '.join(changed)}: they shape gSDE's exploration noise only, which offline "
+                "training has none of, so they are ignored (the actor's log std is bounded by log_std_bounds)",
+                stacklevel=2,
+            )
         if weight_init not in WEIGHT_INITS:
             raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
         self.weight_init = weight_init

@@ -12,7 +12,12 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_dasp.common.policies import DEFAULT_LOG_STD_BOUNDS, NormalizedFlattenExtractor, OfflineSACPolicy
+from sb3_dasp.common.policies import (
+    DEFAULT_LOG_STD_BOUNDS,
+    GSDE_ONLY_DEFAULTS,
+    NormalizedFlattenExtractor,
+    OfflineSACPolicy,
+)
 from sb3_dasp.common.validation import check_number
 from sb3_dasp.dasp.density import AUTHORS_BETA, DASP_MODELS, AuthorsDASPModel, BaseDASPModel, DASPModel
 
@@ -35,9 +40,11 @@ class DASPPolicy(OfflineSACPolicy):
     :param net_arch: hidden layers of actor and critics (None: three of 256)
     :param activation_fn: activation function
     :param use_sde: must be False (SB3 passes it): offline training makes no rollouts to explore in
-    :param log_std_init: initial log std (gSDE only, as in SB3: unused)
-    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused)
-    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it)
+    :param log_std_init: initial log std (gSDE only, as in SB3: unused; another value is warned about)
+    :param use_expln: use ``expln()`` instead of ``exp()`` for a positive std (gSDE only, as in SB3: unused; another
+        value is warned about)
+    :param clip_mean: clip the mean output when using gSDE (as in SB3: unused without it; another value is warned
+        about)
     :param features_extractor_class: features extractor (default: flatten and normalise with dataset statistics)
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255
@@ -71,9 +78,9 @@ class DASPPolicy(OfflineSACPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         use_sde: bool = False,
-        log_std_init: float = -3,
-        use_expln: bool = False,
-        clip_mean: float = 2.0,
+        log_std_init: float = GSDE_ONLY_DEFAULTS["log_std_init"],
+        use_expln: bool = GSDE_ONLY_DEFAULTS["use_expln"],
+        clip_mean: float = GSDE_ONLY_DEFAULTS["clip_mean"],
         features_extractor_class: type[BaseFeaturesExtractor] = NormalizedFlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
