@@ -42,7 +42,7 @@ import torch as th
 from benchmarks.common import machine_description, refuse_overwrite
 from sb3_dasp import ALGORITHMS, RORL
 from sb3_dasp.common.atomic import atomic_write
-from sb3_dasp.common.offline_sac import read_saved_data
+from sb3_dasp.common.saving import read_saved_data
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.sac_n.sac_n import LossTerms
 

@@ -46,8 +46,9 @@ from torch import nn
 
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.atomic import AtomicWriteError, atomic_write
-from sb3_dasp.common.offline_sac import OfflineSAC, read_saved_data, saved_zip_path
+from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
+from sb3_dasp.common.saving import read_saved_data, saved_zip_path
 from sb3_dasp.version import __version__
 
 #: The formats of :func:`export_policy` and the suffix of their files.

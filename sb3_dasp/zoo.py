@@ -35,7 +35,7 @@ from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from sb3_dasp import ALGORITHMS
-from sb3_dasp.common.offline_sac import ONLINE_ONLY_KEYS
+from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback
 from sb3_dasp.presets import apply_preset

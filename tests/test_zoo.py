@@ -19,7 +19,7 @@ import yaml
 from optuna.trial import TrialState
 
 from sb3_dasp import ALGORITHMS, DASP
-from sb3_dasp.common.offline_sac import ONLINE_ONLY_KEYS
+from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
 from sb3_dasp.presets import apply_preset
 from sb3_dasp.zoo import HYPERPARAMS_DIR, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect

@@ -132,8 +132,11 @@ def _remove_stale_temporaries(target: Path) -> None:
                 logger.warning("Removed %s, left by an interrupted write of %s (process %s).", leftover, target, pid)
 
 
-def _fsync_folder(folder: Path) -> None:
-    """Make a rename in ``folder`` durable (POSIX; a no-op where folders cannot be opened)."""
+def fsync_folder(folder: str | os.PathLike[str]) -> None:
+    """Make a rename in ``folder`` durable (POSIX; a no-op where folders cannot be opened).
+
+    :param folder: The folder whose entries to flush to the disk.
+    """
     with suppress(OSError):
         descriptor = os.open(folder, os.O_RDONLY)
         try:
@@ -149,9 +152,7 @@ def _add_note(error: BaseException, note: str) -> None:
 
 
 @contextmanager
-def atomic_write(
-    path: PathLike, mode: str = "wb", *, encoding: str | None = None, fsync: bool = True
-) -> Iterator[IO[Any]]:
+def atomic_write(path: PathLike, mode: str = "wb", *, encoding: str | None = None) -> Iterator[IO[Any]]:
     """
     Open a file for writing that replaces ``path`` atomically when the ``with`` block ends without error.
 
@@ -168,8 +169,6 @@ def atomic_write(
     :param path: The file to write.
     :param mode: ``"wb"`` (binary) or ``"w"`` (text).
     :param encoding: Encoding of text mode (default ``"utf-8"``); must be ``None`` in binary mode.
-    :param fsync: Flush the file and the folder to the disk before and after the rename, so that a power loss
-        cannot leave an empty or partial target either (set ``False`` for scratch files only).
     :return: A context manager yielding the open temporary file.
     :raises AtomicWriteError: When the file cannot be written (the target is unchanged).
     """
@@ -190,8 +189,7 @@ def atomic_write(
         with file:
             yield file
             file.flush()
-            if fsync:
-                os.fsync(file.fileno())
+            os.fsync(file.fileno())  # the file, then its folder, reach the disk: no partial target on a power loss
         with suppress(FileNotFoundError):  # an existing target keeps its permissions
             os.chmod(temporary, stat.S_IMODE(os.stat(target).st_mode))
         os.replace(temporary, target)
@@ -202,8 +200,7 @@ def atomic_write(
             raise write_error(target, error) from error
         _add_note(error, f"{target} was not written: its previous version, if any, is unchanged.")
         raise
-    if fsync:
-        _fsync_folder(target.parent)
+    fsync_folder(target.parent)
 
 
 def atomic_save(
@@ -211,7 +208,6 @@ def atomic_save(
     writer: Callable[[io.BufferedWriter], Any],
     *,
     default_suffix: str | None = None,
-    fsync: bool = True,
 ) -> Path | None:
     """
     Save a file atomically with a function that writes to a binary file object, e.g. SB3's ``model.save``.
@@ -228,7 +224,6 @@ def atomic_save(
         directly: the caller owns it, and nothing is made atomic.
     :param writer: Function writing the whole content to the file object it is given (it must not close it).
     :param default_suffix: Suffix (without dot) appended to a ``path`` that has none, as SB3 does with ``"zip"``.
-    :param fsync: See :func:`atomic_write`.
     :return: The path written (with the suffix added), or ``None`` when ``path`` was a file object.
     :raises AtomicWriteError: When the file cannot be written (the previous file is unchanged).
     """
@@ -236,7 +231,7 @@ def atomic_save(
         writer(path)  # type: ignore[arg-type]  # the caller's binary file object, as SB3's save takes it
         return None
     target = with_default_suffix(path, default_suffix)
-    with atomic_write(target, "wb", fsync=fsync) as file:
+    with atomic_write(target, "wb") as file:
         writer(file)  # type: ignore[arg-type]  # typed IO[Any], an io.BufferedWriter in "wb" mode
     return target
 

@@ -13,12 +13,10 @@ from minari import MinariDataset
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_dasp.common.actions import scale_actions
-from sb3_dasp.datasets.loading import DatasetIntegrityError, check_spaces
+from sb3_dasp.datasets.loading import HDF5_FILE, DatasetIntegrityError, check_spaces
 
 #: The episode fields the buffer is built from.
 FIELDS = ("observations", "actions", "rewards", "terminations")
-#: The file in which Minari's HDF5 format stores every episode, as groups ``episode_{id}`` with one dataset per field.
-HDF5_FILE = "main_data.hdf5"
 
 
 def _float32_box(space: spaces.Space) -> spaces.Box:

@@ -13,6 +13,9 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+#: Critics in an ensemble when no number is given: 10, as the RORL and DASP code's hopper settings.
+DEFAULT_N_CRITICS = 10
+
 
 class _Float32EnsembleHead(th.autograd.Function):
     """``baddbmm(bias, x, weight)`` in float32 for low-precision activations ``x`` (a width-1 output layer).
@@ -98,7 +101,7 @@ class VectorizedCritic(BaseModel):
         features_dim: int,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
-        n_critics: int = 10,
+        n_critics: int = DEFAULT_N_CRITICS,
         share_features_extractor: bool = False,
     ):
         super().__init__(

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import difflib
-import inspect
 import io
-import json
-import os
 import pathlib
 import time
-import zipfile
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
@@ -24,6 +19,7 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.buffers import OfflineReplayBuffer
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.policies import (
     SDE_REFUSAL,
     MlpPolicy,
@@ -32,6 +28,8 @@ from sb3_dasp.common.policies import (
     OfflineSACPolicy,
 )
 from sb3_dasp.common.precision import check_precision, resolve_precision
+from sb3_dasp.common.saving import read_saved_data, saved_zip_path
+from sb3_dasp.common.settings import BUILT_SETTINGS, check_load_settings, unknown_settings_message
 from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_ent_coef, check_number
 from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
@@ -40,82 +38,6 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 
 #: Gradient steps between two checks for non-finite losses when ``learn()`` writes no logs.
 FINITE_CHECK_INTERVAL = 1000
-#: Settings that shape the networks or their inputs when the model is built: ``load`` refuses other values.
-BUILT_SETTINGS = ("n_critics", "normalize_observations")
-#: Settings of online off-policy algorithms (SB3's SAC and its zoo configurations) that have no meaning offline: the
-#: package's algorithms train on a fixed dataset and never step the environment. The constructors and ``load``
-#: refuse them (``load`` lets them through unused, as SB3 does); the zoo drops them from a configuration with a warning.
-ONLINE_ONLY_KEYS = (
-    "buffer_size",
-    "learning_starts",
-    "train_freq",
-    "gradient_steps",
-    "noise_type",
-    "noise_std",
-    "optimize_memory_usage",
-    "replay_buffer_class",
-    "replay_buffer_kwargs",
-    "use_sde",
-    "sde_sample_freq",
-    "use_sde_at_warmup",
-    "n_steps",
-    "action_noise",
-    "stats_window_size",  # the window of rollout episodes' statistics: offline training has no rollouts
-)
-#: Constructor arguments that ``load`` does not check again: objects, places and verbosity, not settings.
-_UNCHECKED_ON_LOAD = frozenset(
-    {"policy", "env", "dataset", "download", "device", "tensorboard_log", "verbose", "_init_setup_model"}
-)
-
-
-def saved_zip_path(path: str | os.PathLike[str]) -> pathlib.Path:
-    """The file SB3's ``load`` reads for ``path``: the path itself when it exists, else the path with ``.zip``
-    appended (``model`` -> ``model.zip``, ``model.v2`` -> ``model.v2.zip``); a path with a suffix that exists in
-    neither form is returned as given, for the error message.
-
-    :param path: the path a user gave
-    :return: the file
-    """
-    file = pathlib.Path(path)
-    if file.exists():
-        return file
-    zipped = pathlib.Path(f"{file}.zip")
-    return zipped if zipped.exists() or not file.suffix else file
-
-
-def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
-    """The ``data`` JSON of a model zip that SB3's ``model.save`` wrote, read without loading the model: it names
-    the policy class and, for this package's models, the ``algorithm`` that saved it.
-
-    :param path: the zip (``.zip`` is added to a path without suffix that does not exist)
-    :return: the decoded ``data`` entry
-    :raises FileNotFoundError: when there is no such file
-    :raises ValueError: naming the file, when it is not a zip with a readable ``data`` entry and a ``policy.pth``
-    """
-    file = saved_zip_path(path)
-    if not file.is_file():
-        raise FileNotFoundError(f"No model file {str(file)!r}")
-    try:
-        with zipfile.ZipFile(file) as archive:
-            data = json.loads(archive.read("data"))
-            archive.getinfo("policy.pth")
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{file} is not a saved SB3 model ({error}): give the zip that model.save() wrote") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{file} is not a saved SB3 model (its 'data' is not a JSON object)")
-    return data
-
-
-def _lineage() -> list[type[OfflineSAC]]:
-    """Every subclass of :class:`OfflineSAC`, depth first (SACN, EDAC, RORL, DASP and any user subclass)."""
-    found: list[type[OfflineSAC]] = []
-    pending = list(OfflineSAC.__subclasses__())
-    while pending:
-        klass = pending.pop(0)
-        if klass not in found:
-            found.append(klass)
-            pending[:0] = klass.__subclasses__()
-    return found
 
 
 class NonFiniteTrainingError(ValueError):
@@ -156,7 +78,7 @@ class OfflineSAC(SAC):
     :param device: device (cpu, cuda, ...) of the networks; ``"auto"`` uses the GPU when there is one
     :param _init_setup_model: whether to build the networks at creation
     :param unknown: refused, with the setting meant when the name is a typo; SB3 SAC's online-only settings
-        (:data:`ONLINE_ONLY_KEYS`) have no meaning offline
+        (:data:`~sb3_dasp.common.settings.ONLINE_ONLY_KEYS`) have no meaning offline
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
@@ -177,7 +99,7 @@ class OfflineSAC(SAC):
         ent_coef: str | float = "auto",
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
-        n_critics: int = 10,
+        n_critics: int = DEFAULT_N_CRITICS,
         normalize_observations: bool = False,
         precision: str = "auto",
         download: bool = True,
@@ -190,7 +112,7 @@ class OfflineSAC(SAC):
         **unknown: Any,
     ):
         if unknown:
-            raise TypeError(self._unknown_settings_message(unknown, f"{type(self).__name__}()"))
+            raise TypeError(unknown_settings_message(type(self), OfflineSAC, unknown, f"{type(self).__name__}()"))
         if not callable(learning_rate):
             check_number("learning_rate", learning_rate, 0.0, low_open=True)
         check_number("batch_size", batch_size, 1, integer=True)
@@ -400,7 +322,7 @@ class OfflineSAC(SAC):
         :param dataset: a Minari dataset id or ``MinariDataset`` to continue training on (None: predict only)
         :param download: download a dataset id that is not stored locally
         :param kwargs: settings to change on load, checked as the constructor checks them (not those of
-            :data:`BUILT_SETTINGS`, which the saved networks fix)
+            :data:`~sb3_dasp.common.settings.BUILT_SETTINGS`, which the saved networks fix)
         :return: the model
         """
         saved = cls._check_zip(path)
@@ -413,74 +335,14 @@ class OfflineSAC(SAC):
         replaced = set(custom_objects or {})  # objects put in place of saved ones (rl-zoo3's learning_rate=0.0)
         if kwargs and saved is not None:  # before SB3 sets them up; its JSON objects (a schedule, ...) are left out
             stored = {key: value for key, value in saved.items() if not isinstance(value, dict) and key not in replaced}
-            cls._check_load_settings({**stored, **kwargs}, kwargs)
+            check_load_settings(cls, OfflineSAC, {**stored, **kwargs}, kwargs)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if kwargs:  # again on the loaded model, whose objects (the policy's settings, ...) are now loaded
             loaded = {key: value for key, value in vars(model).items() if key not in replaced or key in kwargs}
-            cls._check_load_settings(loaded, kwargs)
+            check_load_settings(cls, OfflineSAC, loaded, kwargs)
         if dataset is not None:
             model.set_dataset(dataset, download=download)
         return model
-
-    @classmethod
-    def _constructor_arguments(cls) -> frozenset[str]:
-        """The names of the constructor's arguments, those of every class of the lineage (``RORL`` adds its own to
-        ``SACN``'s)."""
-        names: set[str] = set()
-        for klass in cls.__mro__:
-            if isinstance(klass, type) and issubclass(klass, OfflineSAC):
-                parameters = list(inspect.signature(klass.__init__).parameters.values())[1:]  # after self
-                names.update(p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
-        return frozenset(names)
-
-    @classmethod
-    def _unknown_settings_message(cls, unknown: Iterable[str], where: str) -> str:
-        """The message refusing settings the algorithm does not have: SAC's online ones, or names it does not know
-        (with the closest setting it has, for a typo).
-
-        :param unknown: the names
-        :param where: the call that got them, for the message
-        :return: the message
-        """
-        name = cls.__name__
-        online = sorted(key for key in unknown if key in ONLINE_ONLY_KEYS)
-        parts = []
-        if online:
-            parts.append(
-                f"the online SAC setting{'s' if len(online) > 1 else ''} {', '.join(online)}, which {name} has no "
-                f"use for: it trains on its dataset and never steps the env (learn(n) runs n gradient steps); drop "
-                f"{'them' if len(online) > 1 else 'it'}"
-            )
-        known = sorted(cls._constructor_arguments() - {"_init_setup_model"})
-        for key in sorted(key for key in unknown if key not in ONLINE_ONLY_KEYS):
-            others = [other.__name__ for other in _lineage() if key in other._constructor_arguments()]
-            close = difflib.get_close_matches(key, known, n=1)
-            if others:
-                hint = f"a setting of {', '.join(others)}: use one of them"
-            elif close:
-                hint = f"did you mean {close[0]}?"
-            else:
-                hint = f"its settings: {', '.join(known)}"
-            parts.append(f"{key}, which is no setting of {name} ({hint})")
-        return f"{where} got {'; '.join(parts)}"
-
-    @classmethod
-    def _check_load_settings(cls, settings: dict[str, Any], changed: Iterable[str]) -> None:
-        """Refuse what ``load`` was asked to change where the constructor would have refused it: a name the model
-        does not have, or a value out of range (checked beside the model's other settings, for the checks that
-        relate two). SAC's online settings are let through, unused, as SB3 does (rl-zoo3 passes ``buffer_size``).
-
-        :param settings: the model's settings with the changes (those that are constructor arguments are checked)
-        :param changed: the names given to ``load``
-        """
-        arguments = cls._constructor_arguments()
-        values = {name: settings[name] for name in arguments - _UNCHECKED_ON_LOAD if name in settings}
-        policy = settings.get("policy_class", "MlpPolicy")
-        fresh = cls(policy, **values, _init_setup_model=False)  # raises the constructor's errors
-        known = arguments | vars(fresh).keys()
-        unknown = [key for key in changed if key not in known]
-        if unknown:
-            raise TypeError(cls._unknown_settings_message(unknown, f"{cls.__name__}.load()"))
 
     @classmethod
     def _check_zip(cls, path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any] | None:

@@ -15,7 +15,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
-from sb3_dasp.common.ensemble import EnsembleLinear, VectorizedCritic
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS, EnsembleLinear, VectorizedCritic
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
 
 #: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
@@ -212,7 +212,7 @@ class OfflineSACPolicy(SACPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 10,
+        n_critics: int = DEFAULT_N_CRITICS,
         share_features_extractor: bool = False,
         log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
         weight_init: str = "pytorch",

@@ -12,6 +12,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.policies import (
     DEFAULT_LOG_STD_BOUNDS,
     GSDE_ONLY_DEFAULTS,
@@ -86,7 +87,7 @@ class DASPPolicy(OfflineSACPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 10,
+        n_critics: int = DEFAULT_N_CRITICS,
         share_features_extractor: bool = False,
         log_std_bounds: tuple[float, float] = DEFAULT_LOG_STD_BOUNDS,
         weight_init: str = "pytorch",

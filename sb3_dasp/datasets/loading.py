@@ -155,15 +155,15 @@ def _check_hdf5(path: pathlib.Path, dataset_id: str, n_episodes: int, n_steps: i
     return None
 
 
-def check_dataset(dataset: MinariDataset, deep: bool = False) -> MinariDataset:
-    """Check a loaded dataset's files against its metadata (see :func:`check_dataset_files`).
+def check_dataset(dataset: MinariDataset) -> MinariDataset:
+    """Check a loaded dataset's files against its metadata (see :func:`check_dataset_files`), without adding up the
+    transitions of every episode group: the offline buffer does that as it loads them.
 
     :param dataset: the dataset
-    :param deep: also add up the transitions of every episode group (the offline buffer does it as it loads)
     :return: the same dataset
     :raises DatasetIntegrityError: naming the dataset and the file
     """
-    check_dataset_files(dataset.storage.data_path, dataset.id, deep=deep)
+    check_dataset_files(dataset.storage.data_path, dataset.id, deep=False)
     return dataset
 
 

@@ -34,7 +34,7 @@ from minari import MinariDataset
 from minari.namespace import create_namespace, list_local_namespaces
 from minari.storage import get_dataset_path
 
-from sb3_dasp.common.atomic import AtomicWriteError, os_error_hint, process_alive
+from sb3_dasp.common.atomic import AtomicWriteError, fsync_folder, os_error_hint, process_alive
 from sb3_dasp.datasets.loading import DatasetIntegrityError, check_dataset_files, check_dataset_id
 
 try:
@@ -284,12 +284,7 @@ def _fsync_tree(root: Path) -> None:
                 os.fsync(descriptor)
             finally:
                 os.close(descriptor)
-        with suppress(OSError):  # folders cannot be opened on every platform
-            descriptor = os.open(folder, os.O_RDONLY)
-            try:
-                os.fsync(descriptor)
-            finally:
-                os.close(descriptor)
+        fsync_folder(folder)
 
 
 class StagedDataset:
@@ -342,12 +337,7 @@ class StagedDataset:
                 os.rename(aside, self.target)
             raise
         self.published = True
-        with suppress(OSError):
-            descriptor = os.open(self.target.parent, os.O_RDONLY)
-            try:
-                os.fsync(descriptor)
-            finally:
-                os.close(descriptor)
+        fsync_folder(self.target.parent)
         if aside is not None:
             shutil.rmtree(aside, ignore_errors=True)
         return minari.load_dataset(self.dataset_id)

@@ -8,6 +8,7 @@ import torch as th
 from minari import MinariDataset
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.common.validation import check_number
 from sb3_dasp.sac_n.sac_n import SACN, LossTerms, TrainBatch
@@ -40,7 +41,7 @@ class EDAC(SACN):
         **kwargs: Any,
     ):
         check_number("eta", eta, 0.0)
-        if eta > 0 and kwargs.get("n_critics", 10) < 2:
+        if eta > 0 and kwargs.get("n_critics", DEFAULT_N_CRITICS) < 2:
             raise ValueError(f"EDAC's diversity term compares critics: n_critics={kwargs['n_critics']} must be >= 2")
         self.eta = eta
         super().__init__(policy, env, dataset, **kwargs)
