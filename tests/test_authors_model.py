@@ -20,7 +20,8 @@ from torch.distributions import Normal, kl_divergence
 
 from sb3_dasp import DASP
 from sb3_dasp.common.torch_utils import frozen
-from sb3_dasp.dasp.density import AuthorsDASPModel, DASPModel
+from sb3_dasp.dasp.authors_model import AuthorsDASPModel
+from sb3_dasp.dasp.density import DASPModel
 
 TOL = dict(rtol=1e-5, atol=1e-6)
 OBS_DIM, ACTION_DIM, BATCH = 5, 2, 32

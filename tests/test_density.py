@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_dasp import DASP, DASPModel
 from sb3_dasp.common.torch_utils import frozen, kl_diag_normal
-from sb3_dasp.dasp.density import _kl_standard_normal
+from sb3_dasp.dasp.density import kl_standard_normal
 from tests.helpers import collect, point_mass_policy
 
 TINY = dict(
@@ -87,8 +87,8 @@ def test_kl_against_the_prior_is_the_general_kl():
     th.manual_seed(0)
     mean, log_std = th.randn(8, 3), th.randn(8, 3)
     zeros = th.zeros_like(mean)
-    th.testing.assert_close(_kl_standard_normal(mean, log_std), kl_diag_normal(mean, log_std, zeros, zeros))
-    th.testing.assert_close(_kl_standard_normal(zeros, zeros), th.zeros(8))
+    th.testing.assert_close(kl_standard_normal(mean, log_std), kl_diag_normal(mean, log_std, zeros, zeros))
+    th.testing.assert_close(kl_standard_normal(zeros, zeros), th.zeros(8))
 
 
 def test_loss_falls_during_pretraining(point_dataset):

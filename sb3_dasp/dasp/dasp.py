@@ -14,7 +14,8 @@ from tqdm.rich import tqdm
 from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
 from sb3_dasp.common.validation import check_number
-from sb3_dasp.dasp.density import AuthorsLossTerms, DASPLossTerms, DASPModel
+from sb3_dasp.dasp.authors_model import AuthorsLossTerms
+from sb3_dasp.dasp.density import DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
 from sb3_dasp.rorl.rorl import RORL
 from sb3_dasp.sac_n.sac_n import LossTerms, TrainBatch
@@ -50,7 +51,7 @@ class DASP(RORL):
     - ``"paper"`` (default, :class:`~sb3_dasp.dasp.density.DASPModel`, a variational dynamics-and-density model):
       the score is R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in nats per state dimension, the penalty
       ``max(L, tau)``;
-    - ``"authors"`` (:class:`~sb3_dasp.dasp.density.AuthorsDASPModel`, the VAE of the authors' code): the penalty
+    - ``"authors"`` (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`, the VAE of the authors' code): the penalty
       is the authors' loss R(s, a) itself, unclipped, and the score -R.
 
     On top of RORL's terms DASP adds:

@@ -20,10 +20,11 @@ from sb3_dasp.common.policies import (
     OfflineSACPolicy,
 )
 from sb3_dasp.common.validation import check_number
-from sb3_dasp.dasp.density import AUTHORS_BETA, DASP_MODELS, AuthorsDASPModel, BaseDASPModel, DASPModel
+from sb3_dasp.dasp.authors_model import AUTHORS_BETA, AuthorsDASPModel
+from sb3_dasp.dasp.density import DASP_MODELS, BaseDASPModel, DASPModel
 
 #: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
-DEFAULT_HIDDEN_DIM = {"paper": 256, "authors": 750}
+DEFAULT_HIDDEN_DIM = {"paper": DASPModel.DEFAULT_HIDDEN_DIM, "authors": AuthorsDASPModel.DEFAULT_HIDDEN_DIM}
 #: Learning rate of the DASP model when ``dasp_learning_rate`` is not given, per ``dasp_model`` (the authors' 1e-4).
 DEFAULT_LEARNING_RATE = {"paper": 3e-4, "authors": 1e-4}
 
@@ -32,7 +33,7 @@ class DASPPolicy(OfflineSACPolicy):
     """
     Policy of DASP: the offline SAC actor and critic ensemble, and the DASP model with its own optimizer: the
     paper's (:class:`~sb3_dasp.dasp.density.DASPModel`, ``dasp_model="paper"``) or the authors' code's
-    (:class:`~sb3_dasp.dasp.density.AuthorsDASPModel`, ``dasp_model="authors"``). The DASP model is part of the
+    (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`, ``dasp_model="authors"``). The DASP model is part of the
     policy, so it is saved with it and restored exactly by ``load``.
 
     :param observation_space: observation space
@@ -65,8 +66,8 @@ class DASPPolicy(OfflineSACPolicy):
         (see :class:`~sb3_dasp.dasp.density.DASPModel`); the authors' model has its own and takes only ``"latent"``
     :param dasp_learning_rate: learning rate of the DASP model (None: 3e-4 for the paper's model, the authors'
         1e-4 for theirs)
-    :param dasp_beta: weight of the KL term of the authors' model (None: :data:`~sb3_dasp.dasp.density.AUTHORS_BETA`,
-        1, as in their code); the paper's model takes none
+    :param dasp_beta: weight of the KL term of the authors' model (None:
+        :data:`~sb3_dasp.dasp.authors_model.AUTHORS_BETA`, 1, as in their code); the paper's model takes none
     :param dasp_normalize_states: whether the authors' model normalises states with the dataset's mean and std
         (False: raw states, as their code); the paper's model always normalises
     """
