@@ -26,7 +26,7 @@ def _float32_box(space: spaces.Space) -> spaces.Box:
 
 
 def _read_hdf5(group: h5py.h5g.GroupID, name: str) -> np.ndarray:
-    """One dataset of an episode group, read with h5py's low-level API (a few times faster than ``group[name][()]``)."""
+    """One dataset of an episode group, read with h5py's low-level API (faster than ``group[name][()]``)."""
     data = h5py.h5d.open(group, name.encode())
     values = np.empty(data.shape, dtype=data.dtype)
     data.read(h5py.h5s.ALL, h5py.h5s.ALL, values)
@@ -36,10 +36,11 @@ def _read_hdf5(group: h5py.h5g.GroupID, name: str) -> np.ndarray:
 def _episode_fields(dataset: MinariDataset) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """The :data:`FIELDS` of each episode of the dataset, in its episode order, as (episode id, {field: values}).
 
-    Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, 1-2 ms an
-    episode, which makes a dataset of many short episodes (random data: 45k episodes per 1M steps) slow to load.
-    A dataset in Minari's HDF5 format with vector observations is therefore read straight from its file, four
-    datasets per episode (about 0.3 ms); other formats and spaces (arrow, images) go through ``iterate_episodes``.
+    Minari's episode reader also decodes every episode's infos and builds an ``EpisodeData``, a cost per episode
+    that makes a dataset of many short episodes (random data) slow to load. A dataset in Minari's HDF5 format with
+    vector observations is therefore read straight from its file, four datasets per episode; other formats and
+    spaces (arrow, images) go through ``iterate_episodes``. Loading times: ``benchmarks/RESULTS.md``
+    ("Offline buffer: loading time and memory").
     """
     storage = dataset.storage
     path = pathlib.Path(storage.data_path) / HDF5_FILE

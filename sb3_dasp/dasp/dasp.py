@@ -17,6 +17,7 @@ from sb3_dasp.common.validation import check_number
 from sb3_dasp.dasp.authors_model import AuthorsLossTerms
 from sb3_dasp.dasp.density import DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA
 from sb3_dasp.rorl.rorl import RORL
 from sb3_dasp.sac_n.sac_n import LossTerms, TrainBatch
 
@@ -99,8 +100,8 @@ class DASP(RORL):
         env: GymEnv | str | None = None,
         dataset: str | MinariDataset | None = None,
         *,
-        dasp_alpha: float = 10.0,
-        dasp_critic_lambda: float = 10.0,
+        dasp_alpha: float = AUTHORS_DASP_LAMBDA,
+        dasp_critic_lambda: float = AUTHORS_DASP_LAMBDA,
         dasp_tau: float | str = "auto",
         dasp_pretrain_steps: int | None = None,
         dasp_finetune: bool | None = None,

@@ -76,7 +76,7 @@ def _rebuild_hint(dataset_id: str) -> str:
 
 
 def _episode_steps(file: h5py.File, episode: str) -> int:
-    """Number of transitions of one episode group: the length of its rewards (h5py's low-level API, ~50 us)."""
+    """Number of transitions of one episode group: the length of its rewards (h5py's low-level API: no read)."""
     return int(h5py.h5d.open(file.id, f"{episode}/rewards".encode()).shape[0])
 
 

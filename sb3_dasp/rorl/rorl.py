@@ -11,7 +11,12 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.common.torch_utils import kl_diag_normal, perturb
 from sb3_dasp.common.validation import check_number
+from sb3_dasp.presets import preset
 from sb3_dasp.sac_n.sac_n import SACN, LossTerms, TrainBatch
+
+#: The defaults of RORL's terms: the authors' hopper-medium settings (``sb3_dasp.presets``; the preset's
+#: ``normalize_observations=True`` is not RORL's default, which stays SB3's raw observations).
+DEFAULTS = preset("hopper-medium", "rorl")
 
 
 class RORL(SACN):
@@ -58,17 +63,17 @@ class RORL(SACN):
         env: GymEnv | str | None = None,
         dataset: str | MinariDataset | None = None,
         *,
-        num_samples: int = 20,
-        policy_smooth_eps: float = 0.005,
-        policy_smooth_reg: float = 0.1,
-        q_smooth_eps: float = 0.005,
-        q_smooth_reg: float = 0.0001,
-        q_smooth_tau: float = 0.2,
-        q_ood_eps: float = 0.01,
-        q_ood_reg: float = 0.5,
-        q_ood_uncertainty_reg: float = 2.0,
-        q_ood_uncertainty_reg_min: float = 0.1,
-        q_ood_uncertainty_decay: float = 1e-6,
+        num_samples: int = DEFAULTS["num_samples"],
+        policy_smooth_eps: float = DEFAULTS["policy_smooth_eps"],
+        policy_smooth_reg: float = DEFAULTS["policy_smooth_reg"],
+        q_smooth_eps: float = DEFAULTS["q_smooth_eps"],
+        q_smooth_reg: float = DEFAULTS["q_smooth_reg"],
+        q_smooth_tau: float = DEFAULTS["q_smooth_tau"],
+        q_ood_eps: float = DEFAULTS["q_ood_eps"],
+        q_ood_reg: float = DEFAULTS["q_ood_reg"],
+        q_ood_uncertainty_reg: float = DEFAULTS["q_ood_uncertainty_reg"],
+        q_ood_uncertainty_reg_min: float = DEFAULTS["q_ood_uncertainty_reg_min"],
+        q_ood_uncertainty_decay: float = DEFAULTS["q_ood_uncertainty_decay"],
         **kwargs: Any,
     ):
         check_number("num_samples", num_samples, 1, integer=True)
