@@ -7,7 +7,6 @@ vector size and appends them, with the command and the machine, to ``benchmarks/
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import sys
 import tempfile
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import torch as th
 
-from benchmarks.common import machine_description
+from benchmarks.common import machine_description, minari_datasets_path
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.datasets import collect
 
@@ -38,8 +37,7 @@ def main() -> None:
         f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: python {shlex.join(sys.argv)}",
         machine_description(),
     ]
-    with tempfile.TemporaryDirectory() as folder:
-        os.environ["MINARI_DATASETS_PATH"] = folder
+    with tempfile.TemporaryDirectory() as folder, minari_datasets_path(folder):
         for n_envs in args.n_envs:
             start = time.perf_counter()
             dataset = collect(args.env, f"bench/collect-{n_envs}-v0", args.policy, size=args.size, n_envs=n_envs)

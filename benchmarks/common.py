@@ -1,4 +1,6 @@
-"""What the benchmark scripts share: configuration names, finished grid cells, report helpers, the machine line.
+"""What the benchmark scripts share: configuration names, finished grid cells, report helpers (the machine line,
+the command with every option spelled out) and a Hopper-sized random dataset written in a temporary
+``MINARI_DATASETS_PATH``.
 
 A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is ``sacn``,
 ``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>``, ``-res``,
@@ -8,20 +10,28 @@ grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESUL
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import json
 import os
 import platform
 import re
-from collections.abc import Sequence
+import shlex
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import minari
 import numpy as np
 import torch as th
 
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.offline_sac import OfflineSAC
-from sb3_dasp.presets import PRESET_NAMES, preset
+from sb3_dasp.presets import PRESET_ALGOS, PRESET_NAMES, preset
+
+#: Observation and action sizes of Hopper-v5, those of :func:`hopper_sized_dataset`.
+OBS_DIM, ACT_DIM = 11, 3
 
 #: A configuration name of an SB3 algorithm (see the module docstring).
 CONFIG_PATTERN = re.compile(
@@ -71,7 +81,7 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
             "(dasp), -k<K> (rorl, dasp), -res or -authors (dasp), -norm (sacn, edac) and -ainit suffixes, or td3bc"
         )
     algo = match["algo"]
-    uses_preset = algo in ("rorl", "dasp")
+    uses_preset = algo in PRESET_ALGOS
     if not uses_preset and (match["oos"] or match["k"]):
         raise ValueError(f"Configuration {config!r}: -oos and -k<K> need rorl or dasp")
     if algo != "dasp" and (match["alpha"] or match["res"] or match["authors"]):
@@ -164,4 +174,68 @@ def machine_description(device: str = "cpu") -> str:
     return (
         f"{cpu}, {os.cpu_count()} cores ({usable} usable, load {load}), Python {platform.python_version()}, "
         f"torch {th.__version__}, " + (f"GPU {th.cuda.get_device_name()}" if device == "cuda" else "no GPU used")
+    )
+
+
+def spelled_out_command(module: str, args: argparse.Namespace, skip: Sequence[str] = ()) -> str:
+    """The command that reruns a script with every option spelled out, defaults included.
+
+    :param module: the script's module (``python -m MODULE``)
+    :param args: its parsed command line (``--flag`` for True, left out when None or False, lists spread)
+    :param skip: options left out (their ``args`` names)
+    :return: the command, quoted for a shell
+    """
+    parts = ["python", "-m", module]
+    for key, value in vars(args).items():
+        if key in skip or value is None or value is False:
+            continue
+        parts.append(f"--{key.replace('_', '-')}")
+        if value is not True:
+            parts.extend(map(str, value) if isinstance(value, list) else [str(value)])
+    return shlex.join(parts)
+
+
+@contextlib.contextmanager
+def minari_datasets_path(path: str | Path) -> Iterator[None]:
+    """Set ``MINARI_DATASETS_PATH`` to ``path`` inside the block, and back to what it was (or unset) after it.
+
+    :param path: the folder Minari reads and writes datasets in
+    """
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(path)
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
+
+
+def hopper_sized_dataset(n_transitions: int, seed: int = 0, episode_length: int = 1000) -> minari.MinariDataset:
+    """A Minari dataset of random Hopper-sized transitions in episodes of ``episode_length`` steps (no env
+    stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``.
+
+    :param n_transitions: number of transitions (rounded down to whole episodes)
+    :param seed: seed of the random transitions
+    :param episode_length: steps per episode
+    :return: the dataset
+    """
+    from minari.data_collector import EpisodeBuffer
+
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(n_transitions // episode_length):
+        episodes.append(
+            EpisodeBuffer(
+                id=i,
+                observations=rng.standard_normal((episode_length + 1, OBS_DIM)),
+                actions=rng.uniform(-1, 1, (episode_length, ACT_DIM)).astype(np.float32),
+                rewards=rng.standard_normal(episode_length),
+                terminations=np.zeros(episode_length, dtype=bool),
+                truncations=np.r_[np.zeros(episode_length - 1, dtype=bool), True],
+            )
+        )
+    return minari.create_dataset_from_buffers(
+        "bench/hopper/random-v0", episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
     )

@@ -37,6 +37,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from benchmarks.common import RESULT_FILE, config_algorithm
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_write
+from sb3_dasp.dasp.dasp import DASP_SCHEDULES
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized
 from sb3_dasp.oos import evaluate_oos
@@ -81,7 +82,7 @@ class Settings:
     eval_freq: int
     eval_episodes: int = 10
     n_critics: int | None = None
-    pretrain_steps: int = 100_000
+    pretrain_steps: int = DASP_SCHEDULES["paper"].pretrain_steps
     batch_size: int = 256
     precision: str = "fp32"
     oos: bool = False

@@ -39,12 +39,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import machine_description
+from benchmarks.common import ACT_DIM, OBS_DIM, hopper_sized_dataset, machine_description, minari_datasets_path
+from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.atomic import atomic_append
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("predict", "torchscript", "onnx")
-OBS_DIM, ACT_DIM = 11, 3
 #: Batch of the cross-check of the artefacts' actions, and the seed of all observations.
 CHECK_BATCH, SEED = 256, 0
 
@@ -184,13 +184,9 @@ def train_model(path: Path, algorithm: str, steps: int) -> dict[str, Any]:
     :param steps: gradient steps
     :return: what was trained
     """
-    from benchmarks.throughput import hopper_sized_dataset
-    from sb3_dasp import ALGORITHMS
-
     cls = {c.__name__: c for c in ALGORITHMS.values()}[algorithm]
     extra = {"dasp_pretrain_steps": steps // 2} if algorithm == "DASP" else {}
-    with tempfile.TemporaryDirectory() as datasets:
-        os.environ["MINARI_DATASETS_PATH"] = datasets
+    with tempfile.TemporaryDirectory() as datasets, minari_datasets_path(datasets):
         dataset = hopper_sized_dataset(20_000)
         model = cls(dataset=dataset, normalize_observations=True, precision="fp32", seed=SEED, **extra)
         model.learn(steps)
@@ -218,7 +214,7 @@ def table(results: list[dict[str, Any]], batches: list[int]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", help="an sb3_dasp model zip (default: train a Hopper-sized one)")
-    parser.add_argument("--algorithm", default="SACN", choices=["SACN", "EDAC", "RORL", "DASP"])
+    parser.add_argument("--algorithm", default="SACN", choices=[cls.__name__ for cls in ALGORITHMS.values()])
     parser.add_argument("--train-steps", type=int, default=200, help="gradient steps of the trained model")
     parser.add_argument("--batches", default="1,256", help="comma-separated batch sizes")
     parser.add_argument("--seconds", type=float, default=2.0, help="timed seconds per artefact and batch size")

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -24,8 +23,7 @@ from pathlib import Path
 import minari
 import numpy as np
 
-from benchmarks.common import machine_description
-from benchmarks.throughput import hopper_sized_dataset
+from benchmarks.common import hopper_sized_dataset, machine_description, minari_datasets_path
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.datasets import resolve_dataset
@@ -76,10 +74,10 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as root:
         if args.synthetic:
-            os.environ["MINARI_DATASETS_PATH"] = root
-            start = time.perf_counter()
-            dataset = hopper_sized_dataset(args.synthetic, episode_length=args.episode_length)
-            result["write_seconds"] = round(time.perf_counter() - start, 1)
+            with minari_datasets_path(root):
+                start = time.perf_counter()
+                dataset = hopper_sized_dataset(args.synthetic, episode_length=args.episode_length)
+                result["write_seconds"] = round(time.perf_counter() - start, 1)
         else:
             dataset = resolve_dataset(args.dataset, download=False)
         result.update(measure(dataset, args.compare_minari))

@@ -14,6 +14,10 @@ ALPHA_STUDY = (0.01, 0.05, 0.1, 0.5, 3.0, 10.0, 100.0)
 #: The baseline configurations every preset compares DASP with (``td3bc`` needs the ``anchors`` extra).
 BASELINES = ("rorl", "sacn", "td3bc")
 
+#: The configurations of a preset that names none, and of ``benchmarks/run.py`` without ``--preset``: DASP and
+#: the baselines.
+DEFAULT_CONFIGS = ("dasp", *BASELINES)
+
 
 @dataclass
 class Preset:
@@ -27,7 +31,7 @@ class Preset:
     """
 
     datasets: list[str]
-    configs: list[str] = field(default_factory=lambda: ["dasp", *BASELINES])
+    configs: list[str] = field(default_factory=lambda: list(DEFAULT_CONFIGS))
     oos: bool = False
     description: str = ""
 

@@ -44,8 +44,10 @@ from pathlib import Path
 
 from benchmarks.common import config_algorithm, finished_cells
 from benchmarks.grid import Settings, cell_dir, load_results, run_grid
-from benchmarks.presets import PRESETS, make_preset
+from benchmarks.presets import DEFAULT_CONFIGS, PRESETS, make_preset
 from benchmarks.report import markdown_tables, write_report
+from sb3_dasp.common.precision import PRECISIONS
+from sb3_dasp.dasp.dasp import DASP_SCHEDULES
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -60,15 +62,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--namespace", default="local", help="Minari namespace of the preset's datasets")
     parser.add_argument("--size", type=int, default=1_000_000, help="size the recipe built (names the subsets)")
     parser.add_argument("--datasets", nargs="+", help="Minari dataset ids (override the preset's)")
-    parser.add_argument("--configs", nargs="+", help="configurations (default: the preset's, or dasp rorl sacn td3bc)")
+    parser.add_argument(
+        "--configs", nargs="+", help=f"configurations (default: the preset's, or {' '.join(DEFAULT_CONFIGS)})"
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--budget", type=int, default=10_000, help="gradient steps per cell")
     parser.add_argument("--eval-freq", type=int, default=1_000, help="gradient steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--n-critics", type=int, help="critics of every SB3 configuration (default: their own)")
-    parser.add_argument("--pretrain-steps", type=int, default=100_000, help="paper's DASP model's pretraining")
+    parser.add_argument(
+        "--pretrain-steps",
+        type=int,
+        default=DASP_SCHEDULES["paper"].pretrain_steps,
+        help="paper's DASP model's pretraining",
+    )
     parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32")
     parser.add_argument("--oos", action="store_true", help="evaluate the final models on OOS-MuJoCo")
     parser.add_argument("--oos-episodes", type=int, default=10)
     parser.add_argument("--oos-start-step", type=int, default=500, help="agent steps before the perturbation")
@@ -87,7 +96,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.datasets = args.datasets or (preset.datasets if preset else None)
     if not args.datasets:
         parser.error("give --preset or --datasets")
-    args.configs = args.configs or (preset.configs if preset else ["dasp", "rorl", "sacn", "td3bc"])
+    args.configs = args.configs or (preset.configs if preset else list(DEFAULT_CONFIGS))
     args.oos = args.oos or bool(preset and preset.oos)
     for config, dataset in ((config, dataset) for config in args.configs for dataset in args.datasets):
         try:  # check the names before any cell runs

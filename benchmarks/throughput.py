@@ -64,11 +64,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
-import os
 import statistics
 import tempfile
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,19 +73,16 @@ from typing import Any
 
 import gymnasium as gym
 import minari
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
-from torch.utils.flop_counter import FlopCounterMode
 
-from benchmarks.common import machine_description
+from benchmarks.common import hopper_sized_dataset, machine_description, minari_datasets_path, spelled_out_command
+from benchmarks.timing import bmm_peak, count_flops, profile_steps, time_check_finite, time_steps
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.presets import preset
-
-OBS_DIM, ACT_DIM = 11, 3
 
 #: The configurations, in the order they run and print.
 CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res")
@@ -115,134 +109,6 @@ TERM_SWITCHES = (
     ("policy_smooth", "policy_smooth_reg"),
     ("diversity", "eta"),
 )
-
-
-def hopper_sized_dataset(n_transitions: int, seed: int = 0, episode_length: int = 1000) -> minari.MinariDataset:
-    """A Minari dataset of random Hopper-sized transitions in episodes of ``episode_length`` steps (no env
-    stepping), written with Minari's own writer into ``$MINARI_DATASETS_PATH``.
-
-    :param n_transitions: number of transitions (rounded down to whole episodes)
-    :param seed: seed of the random transitions
-    :param episode_length: steps per episode
-    :return: the dataset
-    """
-    from minari.data_collector import EpisodeBuffer
-
-    rng = np.random.default_rng(seed)
-    episodes = []
-    for i in range(n_transitions // episode_length):
-        episodes.append(
-            EpisodeBuffer(
-                id=i,
-                observations=rng.standard_normal((episode_length + 1, OBS_DIM)),
-                actions=rng.uniform(-1, 1, (episode_length, ACT_DIM)).astype(np.float32),
-                rewards=rng.standard_normal(episode_length),
-                terminations=np.zeros(episode_length, dtype=bool),
-                truncations=np.r_[np.zeros(episode_length - 1, dtype=bool), True],
-            )
-        )
-    return minari.create_dataset_from_buffers(
-        "bench/hopper/random-v0", episodes, env=gym.make("Hopper-v5").spec, algorithm_name="random"
-    )
-
-
-class _GlobalScope:
-    """A stand-in for ``FlopCounterMode``'s module tracker that puts every count under "Global" and installs no
-    module hooks: the tracker's hooks make ``torch.autograd.grad`` fail ("A leaf node was passed to
-    _will_engine_execute_node", pytorch/pytorch#131753), and EDAC's term calls it inside the step."""
-
-    parents = frozenset({"Global"})
-
-    def __enter__(self) -> _GlobalScope:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-def count_flops(fn: Callable[[], object]) -> int:
-    """The matmul FLOPs of ``fn()``, forward and backward, as ``FlopCounterMode`` counts them (2 m n k per matmul).
-
-    :param fn: the work to count
-    :return: the FLOPs
-    """
-    counter = FlopCounterMode(display=False)
-    if hasattr(counter, "mod_tracker"):  # the torch versions whose counter tracks modules
-        counter.mod_tracker = _GlobalScope()
-    with counter:
-        fn()
-    return int(counter.get_total_flops())
-
-
-def synchronize(device: str) -> None:
-    """Wait for the device's queued work (a no-op on the CPU), so that a timing covers it.
-
-    :param device: ``"cpu"`` or ``"cuda"``
-    """
-    if device == "cuda":
-        th.cuda.synchronize()
-
-
-def bmm_peak(
-    n: int, rows: int, width: int, dtype: th.dtype, repeats: int, min_seconds: float = 0.05, device: str = "cpu"
-) -> float:
-    """The best rate of ``torch.bmm`` of [n, rows, width] x [n, width, width] in ``dtype`` on ``device``.
-
-    Each of the ``repeats`` timings runs enough calls to last about ``min_seconds``; the fastest call rate wins.
-
-    :param n: batch of matrices (the critics)
-    :param rows: rows of the left matrices (perturbed states times batch)
-    :param width: hidden width
-    :param dtype: ``th.bfloat16`` or ``th.float32``
-    :param repeats: timings
-    :param min_seconds: least duration of one timing
-    :param device: ``"cpu"`` or ``"cuda"``
-    :return: GFLOP/s
-    """
-    left = th.randn(n, rows, width, device=device).to(dtype)
-    right = th.randn(n, width, width, device=device).to(dtype)
-    out = th.bmm(left, right)
-    th.bmm(left, right, out=out)
-    synchronize(device)
-    start = time.perf_counter()
-    th.bmm(left, right, out=out)
-    synchronize(device)
-    calls = max(1, math.ceil(min_seconds / max(time.perf_counter() - start, 1e-9)))
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            th.bmm(left, right, out=out)
-        synchronize(device)
-        best = min(best, (time.perf_counter() - start) / calls)
-    return 2 * n * rows * width * width / best / 1e9
-
-
-#: Operator groups of ``--profile``: the torch operators whose self time each group sums.
-PROFILE_GROUPS = {
-    "matmul": ("aten::bmm", "aten::baddbmm", "aten::addmm", "aten::mm"),
-    "copies and casts": ("aten::copy_",),
-    "relu fwd/bwd": ("aten::relu", "aten::clamp_min", "aten::threshold_backward"),
-    "optimizer": ("aten::_fused_adam_",),
-}
-
-
-def profile_steps(train: Callable[[int], None], steps: int) -> dict[str, float]:
-    """Self CPU milliseconds per gradient step of ``train(steps)``, by operator group (the rest is "other").
-
-    :param train: runs that many gradient steps
-    :param steps: gradient steps to profile
-    :return: milliseconds per step by group
-    """
-    from torch.profiler import ProfilerActivity, profile
-
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        train(steps)
-    totals = dict.fromkeys([*PROFILE_GROUPS, "other"], 0.0)
-    for event in prof.key_averages():
-        group = next((name for name, ops in PROFILE_GROUPS.items() if event.key in ops), "other")
-        totals[group] += event.self_cpu_time_total / 1000 / steps
-    return {name: round(ms, 2) for name, ms in totals.items()}
 
 
 @contextlib.contextmanager
@@ -309,21 +175,6 @@ class Bench:
         """The step variants: the full step, then with terms 1..i switched off, for i = 1..len(terms)."""
         for i in range(len(self.terms) + 1):
             yield weights_off(self.model, [attr for _, attr in self.terms[:i]])
-
-
-def time_steps(train: Callable[[int], None], steps: int, device: str = "cpu") -> float:
-    """Milliseconds per gradient step of ``train(steps)``, the device's queued work included.
-
-    :param train: runs that many gradient steps
-    :param steps: gradient steps
-    :param device: ``"cpu"`` or ``"cuda"``
-    :return: milliseconds per step
-    """
-    synchronize(device)
-    start = time.perf_counter()
-    train(steps)
-    synchronize(device)
-    return (time.perf_counter() - start) * 1000 / steps
 
 
 def build_sb3(env: gym.Env, dataset: minari.MinariDataset, args: argparse.Namespace) -> Bench:
@@ -404,41 +255,6 @@ def build(
         model,
         active_terms(model),
     )
-
-
-def time_check_finite(model: Any, calls: int = 200) -> float | None:
-    """Microseconds per call of the model's ``check_finite()`` after a step (None when it has none).
-
-    :param model: the algorithm
-    :param calls: calls timed
-    :return: microseconds per call
-    """
-    check = getattr(model, "check_finite", None)
-    if check is None:
-        return None
-    check()
-    start = time.perf_counter()
-    for _ in range(calls):
-        check()
-    return (time.perf_counter() - start) * 1e6 / calls
-
-
-def command_line(args: argparse.Namespace) -> str:
-    """The command that reruns this measurement, with every option spelled out.
-
-    :param args: the parsed command line
-    :return: the command
-    """
-    parts = ["python -m benchmarks.throughput"]
-    for key, value in vars(args).items():
-        flag = f"--{key.replace('_', '-')}"
-        if key == "out" or value is None or value is False:
-            continue
-        if value is True:
-            parts.append(flag)
-        else:
-            parts.append(f"{flag} {' '.join(map(str, value)) if isinstance(value, list) else value}")
-    return " ".join(parts)
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -579,20 +395,13 @@ def build_benches(args: argparse.Namespace, root: str) -> list[Any]:
     :return: the rows, SB3's first
     """
     ks: list[int | None] = list(args.num_samples or [None])
-    saved_path = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = root
-    try:
+    with minari_datasets_path(root):
         dataset = hopper_sized_dataset(args.dataset_size)
         benches = [build_sb3(gym.make("Hopper-v5"), dataset, args)]
         for config in args.configs:
             for precision in args.precisions:
                 for k in ks if config in PERTURBED_CONFIGS else [None]:
                     benches.append(build(config, precision, k, dataset, args))
-    finally:
-        if saved_path is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = saved_path
     return benches
 
 
@@ -639,7 +448,7 @@ def report(benches: list[Any], args: argparse.Namespace, peaks: dict[str, float]
     """
     width = max(args.net_arch)
     header = {
-        "command": command_line(args),
+        "command": spelled_out_command("benchmarks.throughput", args, skip=("out",)),
         "machine": machine_description(args.device),
         "torch": th.__version__,
         "threads": args.threads,

@@ -25,7 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
-from benchmarks.common import machine_description, refuse_overwrite
+from benchmarks.common import machine_description, refuse_overwrite, spelled_out_command
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.precision import PRECISIONS
@@ -141,12 +141,7 @@ def main() -> None:
     print("\n".join(table))
     print(", ".join(f"{k}: {v:.2f}" for k, v in ratios.items()))
     result = {
-        "command": "python -m benchmarks.validity "
-        + " ".join(
-            f"--{k.replace('_', '-')}" + ("" if isinstance(v, bool) else f" {v}")
-            for k, v in vars(args).items()
-            if k != "overwrite" and v is not False and v is not None
-        ),
+        "command": spelled_out_command("benchmarks.validity", args, skip=("overwrite",)),
         "dataset": f"{args.dataset} ({dataset.total_steps} transitions: {args.medium} and {args.expert})",
         "tau": dasp_model.tau.item() if args.dasp_model == "paper" else None,  # the authors' model has no clip
         "scores": scores,

@@ -53,7 +53,8 @@ _RORL_KEYS = (
     "q_ood_uncertainty_decay",
     "n_critics",
 )
-_ALGOS = ("rorl", "dasp")
+#: The algorithms with presets.
+PRESET_ALGOS = ("rorl", "dasp")
 
 
 def _row(
@@ -194,7 +195,7 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
     :raises ValueError: for an unknown name or algorithm, or ``alpha`` with RORL
     """
     _choice(name, PRESET_NAMES, "preset")
-    algo = _choice(algo.lower(), _ALGOS, "algorithm")
+    algo = _choice(algo.lower(), PRESET_ALGOS, "algorithm")
     env = name.split("-")[0]
     # the perturbed rows are complete; the standard ones fill in the environment defaults
     values = dict(_DATASETS[name]) if name.endswith(_OOS_SUFFIX) else {**_ENV_DEFAULTS[env], **_DATASETS[name]}

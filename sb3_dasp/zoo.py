@@ -38,10 +38,7 @@ from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback
-from sb3_dasp.presets import apply_preset
-
-#: The algorithms whose hyperparameters may name a ``preset`` (:mod:`sb3_dasp.presets`).
-PRESET_ALGOS = ("rorl", "dasp")
+from sb3_dasp.presets import PRESET_ALGOS, apply_preset
 
 #: The YAML files the package ships, one per algorithm (``<algo>.yml``) and ``dasp_oos.yml``.
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"

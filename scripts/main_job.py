@@ -25,6 +25,8 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dasp import DASP
+from sb3_dasp.common.precision import PRECISIONS
+from sb3_dasp.dasp.density import FORWARD_MODELS
 from sb3_dasp.datasets import DatasetNotFoundError, collect, resolve_dataset
 from sb3_dasp.evaluation import evaluate_normalized
 from sb3_dasp.presets import preset
@@ -61,14 +63,14 @@ def main() -> None:
     parser.add_argument(
         "--collect", type=int, default=1_000_000, help="transitions of the local fallback dataset (D4RL's size)"
     )
-    parser.add_argument("--precision", default="auto", choices=["fp32", "bf16", "auto"])
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS)
     parser.add_argument(
         "--num-samples", type=int, default=2, help="perturbations per state of the RORL and DASP terms (preset: 20)"
     )
     parser.add_argument(
         "--forward-model",
         default="residual",
-        choices=["latent", "residual"],
+        choices=FORWARD_MODELS,
         help="the DASP model's forward model (residual: the one that passes the validity study; latent: the paper's)",
     )
     parser.add_argument(

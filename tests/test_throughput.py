@@ -11,7 +11,7 @@ from gymnasium import spaces
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
-from benchmarks import throughput
+from benchmarks import throughput, timing
 from sb3_dasp import RORL
 from sb3_dasp.common.ensemble import VectorizedCritic
 from sb3_dasp.presets import preset
@@ -105,12 +105,12 @@ def test_flop_counter_counts_batched_critic_forward_and_backward():
     layers = [(14, 32), (32, 16), (16, 1)]  # (in, out) of each batched matmul: obs and action in, Q out
     forward = sum(2 * n_critics * batch * n_in * n_out for n_in, n_out in layers)
 
-    assert throughput.count_flops(lambda: critic(obs, actions)) == forward
+    assert timing.count_flops(lambda: critic(obs, actions)) == forward
     # backward: the input gradient and the weight gradient of every matmul, each as many FLOPs as its forward
-    assert throughput.count_flops(lambda: critic(obs, actions).sum().backward()) == 3 * forward
+    assert timing.count_flops(lambda: critic(obs, actions).sum().backward()) == 3 * forward
     # the counter works where the step calls torch.autograd.grad (EDAC's term); a gradient of the actions alone
     # runs the input gradients and no weight gradient
-    assert throughput.count_flops(lambda: th.autograd.grad(critic(obs, actions).sum(), actions)) == 2 * forward
+    assert timing.count_flops(lambda: th.autograd.grad(critic(obs, actions).sum(), actions)) == 2 * forward
 
 
 def test_term_switched_off_is_not_computed_and_weight_restored(hopper_dataset):
@@ -121,11 +121,11 @@ def test_term_switched_off_is_not_computed_and_weight_restored(hopper_dataset):
     model.set_logger(configure(None, []))
     switches = [("ood", "q_ood_reg"), ("q_smooth", "q_smooth_reg"), ("policy_smooth", "policy_smooth_reg")]
     assert throughput.active_terms(model) == switches
-    full = throughput.count_flops(lambda: model.train(1, batch_size=16))
+    full = timing.count_flops(lambda: model.train(1, batch_size=16))
     model._train_stats.clear()
     with throughput.weights_off(model, ["q_smooth_reg"]):
         assert model.q_smooth_reg == 0
-        without = throughput.count_flops(lambda: model.train(1, batch_size=16))
+        without = timing.count_flops(lambda: model.train(1, batch_size=16))
         assert "q_smooth_loss" not in model._train_stats and "ood_loss" in model._train_stats
     assert model.q_smooth_reg == kwargs["q_smooth_reg"]
     # Q smoothing's critic pass on K * batch rows: forward and weight gradient of every layer, input gradient of
