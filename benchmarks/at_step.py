@@ -1,0 +1,148 @@
+"""Every cell of one or more grids compared at the same gradient step, whatever budget each cell ran at.
+
+    python -m benchmarks.at_step benchmarks/results/lineage-1m-dasp benchmarks/results/lineage-1m-stop15 \
+        --step 30000 --configs dasp-a1-k2-res dasp-k2-authors rorl-k2 --out at_step-30k.md
+
+A cell's first N steps do not depend on its budget (the learning rate is constant and nothing else reads the
+budget), so a cell that ran to 60k steps and one that ran to 30k can be compared at step 30000: for each cell with
+an evaluation at ``--step`` (finished or not), its normalised score there, the best evaluation up to it (picked
+online, which an offline method may not do) and the mean episode length there; then per dataset and configuration
+the mean ± std (ddof 0) over the seeds. Cells whose evaluations stop before ``--step`` are listed with their last
+step, not counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.common import mean_std, refuse_overwrite
+from sb3_dasp.common.atomic import atomic_write
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """
+    Parse the command line.
+
+    :param argv: Arguments (None: ``sys.argv[1:]``).
+    :return: The arguments.
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("grids", nargs="+", type=Path, help="grid folders (benchmarks/run.py's --out)")
+    parser.add_argument("--step", type=int, required=True, help="the gradient step to compare the cells at")
+    parser.add_argument("--configs", nargs="+", help="only these configurations (default: every one found)")
+    parser.add_argument("--out", type=Path, help="markdown file to write the tables to (default: print only)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    args = parser.parse_args(argv)
+    if args.step < 1:
+        parser.error(f"--step {args.step} must be a positive gradient step")
+    return args
+
+
+def cell_at_step(folder: Path, step: int) -> dict[str, Any]:
+    """One cell's evaluations at ``step``, from its ``evaluations.npz``.
+
+    :param folder: the cell's folder (``<grid>/cells/<dataset>/<config>/seed<k>``)
+    :param step: the gradient step
+    :return: ``dataset``, ``config``, ``seed``, ``grid`` and ``last_step`` (its last evaluation), and when it has an
+        evaluation at ``step``: ``score`` there, ``best`` up to it and ``length`` (mean episode length) there
+    """
+    with np.load(folder / "evaluations.npz") as saved:
+        steps, scores, lengths = saved["timesteps"], saved["normalized_results"].mean(1), saved["ep_lengths"].mean(1)
+    cell: dict[str, Any] = {
+        "grid": str(folder.parents[3]),
+        "dataset": folder.parent.parent.name.replace("__", "/"),
+        "config": folder.parent.name,
+        "seed": int(folder.name.removeprefix("seed")),
+        "last_step": int(steps[-1]) if len(steps) else 0,
+    }
+    at = np.flatnonzero(steps == step)
+    if at.size:
+        i = int(at[0])
+        cell.update(score=float(scores[i]), best=float(scores[: i + 1].max()), length=float(lengths[i]))
+    return cell
+
+
+def collect_cells(grids: Sequence[Path], step: int, configs: Sequence[str] | None) -> list[dict[str, Any]]:
+    """Every cell of the grids with an ``evaluations.npz`` (of the configurations asked for), at ``step``.
+
+    :param grids: the grid folders
+    :param step: the gradient step
+    :param configs: the configurations to keep (None: all)
+    :return: the cells (see :func:`cell_at_step`), by grid, dataset, configuration and seed
+    """
+    cells = []
+    for grid in grids:
+        if not (grid / "cells").is_dir():
+            raise SystemExit(f"{grid} holds no cells/ folder: give benchmarks/run.py's --out folder")
+        for npz in sorted(grid.glob("cells/*/*/seed*/evaluations.npz")):
+            if configs is None or npz.parent.parent.name in configs:
+                cells.append(cell_at_step(npz.parent, step))
+    return sorted(cells, key=lambda c: (c["dataset"], c["config"], c["seed"], c["grid"]))
+
+
+def markdown(cells: Sequence[dict[str, Any]], step: int, command: str) -> str:
+    """The tables: one row per dataset and configuration, then one per cell.
+
+    :param cells: the cells (see :func:`collect_cells`)
+    :param step: the gradient step
+    :param command: the command that made them, for the header
+    :return: the markdown
+    """
+    lines = [f"# Every cell at step {step}", "", f"Command: `{command}`", ""]
+    lines += [
+        f"| Dataset | Config | Seeds | Score at {step} | Best up to {step} (online pick) | Episode length at {step} |",
+        "|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for cell in cells:
+        if "score" in cell:
+            groups.setdefault((cell["dataset"], cell["config"]), []).append(cell)
+    for (dataset, config), group in groups.items():
+        values = {key: [c[key] for c in group] for key in ("score", "best", "length")}
+        lines.append(
+            f"| {dataset} | {config} | {len(group)} | {mean_std(values['score'])} | {mean_std(values['best'])} "
+            f"| {mean_std(values['length'], 0)} |"
+        )
+    lines += ["", "| Dataset | Config | Seed | Score | Best | Episode length | Last evaluation | Grid |"]
+    lines.append("|---|---|---|---|---|---|---|---|")
+    for c in cells:
+        there = "score" in c
+        score, best, length = (f"{c['score']:.1f}", f"{c['best']:.1f}", f"{c['length']:.0f}") if there else ("-",) * 3
+        lines.append(
+            f"| {c['dataset']} | {c['config']} | {c['seed']} | {score} | {best} | {length} | {c['last_step']} "
+            f"| {c['grid']} |"
+        )
+    missing = [c for c in cells if "score" not in c]
+    if missing:
+        lines += ["", f"{len(missing)} cell(s) not yet at step {step} (their last evaluation above) are not counted."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the tables, and write them to ``--out``.
+
+    :param argv: Arguments (None: ``sys.argv[1:]``).
+    """
+    args = parse_args(argv)
+    if args.out is not None:
+        refuse_overwrite(args.out, overwrite=args.overwrite)
+    cells = collect_cells(args.grids, args.step, args.configs)
+    if not cells:
+        raise SystemExit(f"No cell with evaluations under {', '.join(map(str, args.grids))}")
+    command = shlex.join(["python", "-m", "benchmarks.at_step", *(sys.argv[1:] if argv is None else argv)])
+    text = markdown(cells, args.step, command)
+    print(text, end="")
+    if args.out is not None:
+        with atomic_write(args.out, "w") as file:
+            file.write(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""benchmarks/at_step.py: cells of different budgets compared at one gradient step."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import at_step
+
+
+def write_cell(grid: Path, config: str, seed: int, steps: list[int], scores: list[float]) -> None:
+    folder = grid / "cells" / "test__hopper__medium-v0" / config / f"seed{seed}"
+    folder.mkdir(parents=True)
+    normalized = np.asarray(scores)[:, None] + np.array([[-1.0, 1.0]])  # two episodes, mean = score
+    lengths = np.full((len(steps), 2), 100 * (seed + 1))
+    np.savez(folder / "evaluations.npz", timesteps=steps, normalized_results=normalized, ep_lengths=lengths)
+
+
+def test_cells_of_any_budget_are_compared_at_the_step(tmp_path, capsys):
+    long, short = tmp_path / "long", tmp_path / "short"
+    write_cell(long, "dasp", 0, [10, 20, 30, 40], [5.0, 50.0, 30.0, 90.0])  # ran on past the step
+    write_cell(short, "dasp", 1, [10, 20, 30], [20.0, 10.0, 40.0])
+    write_cell(short, "dasp", 2, [10], [70.0])  # not there yet
+    write_cell(short, "rorl", 0, [10, 20, 30], [1.0, 2.0, 3.0])
+    out = tmp_path / "at_step.md"
+    at_step.main([str(long), str(short), "--step", "30", "--configs", "dasp", "--out", str(out)])
+    text = out.read_text()
+    assert capsys.readouterr().out == text
+    assert "| test/hopper/medium-v0 | dasp | 2 | 35.0 ± 5.0 | 45.0 ± 5.0 | 150 ± 50 |" in text  # 30 and 40; 50 and 40
+    assert f"| test/hopper/medium-v0 | dasp | 2 | - | - | - | 10 | {short} |" in text
+    assert "1 cell(s) not yet at step 30" in text and "rorl" not in text
+    with pytest.raises(SystemExit, match="Refusing to overwrite"):
+        at_step.main([str(short), "--step", "30", "--out", str(out)])
+    with pytest.raises(SystemExit, match="holds no cells/ folder"):
+        at_step.main([str(tmp_path / "absent"), "--step", "30"])
+    with pytest.raises(SystemExit):
+        at_step.main([str(short), "--step", "0"])
