@@ -1,4 +1,5 @@
 import os
+import warnings
 
 import gymnasium as gym
 import minari
@@ -112,14 +113,28 @@ def test_evaluate_normalized(datasets):
     np.testing.assert_allclose(result["std_normalized_score"], 100 * result["std_return"] / (REF_MAX - REF_MIN))
 
 
+def test_evaluate_normalized_passes_deterministic_on(monkeypatch):
+    seen = []
+
+    class FlagModel(ConstantModel):
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            seen.append(deterministic)
+            return super().predict(observation, state, episode_start, deterministic)
+
+    for deterministic in (True, False):
+        evaluate_normalized(FlagModel(), Monitor(pendulum()), n_eval_episodes=1, deterministic=deterministic)
+    assert set(seen[:EPISODE_STEPS]) == {True} and set(seen[EPISODE_STEPS:]) == {False}
+
+
 def test_evaluate_normalized_without_references_and_warn():
     with pytest.warns(UserWarning, match="Monitor"):
         result = evaluate_normalized(ConstantModel(), pendulum(), n_eval_episodes=1, warn=True)
     assert result["normalized_scores"] is None and result["mean_normalized_score"] is None
     assert result["std_normalized_score"] is None and result["returns"].shape == (1,)
-    result = evaluate_normalized(
-        ConstantModel(), Monitor(pendulum()), ref_min_score=REF_MIN, ref_max_score=REF_MAX, warn=False
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warn=False: no Monitor warning, even without Monitor
+        refs = dict(ref_min_score=REF_MIN, ref_max_score=REF_MAX)
+        result = evaluate_normalized(ConstantModel(), pendulum(), **refs, warn=False)
     assert result["normalized_scores"].shape == (10,)
 
 
@@ -158,9 +173,14 @@ def test_callback_saves_last_and_best_and_logs_normalized_score(datasets, tmp_pa
     np.testing.assert_allclose(logged_std, evaluations["normalized_results"].std(axis=1))
 
 
-def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
-    scripted = iter([[-5.0], [-1.0], [-3.0]])
-    monkeypatch.setattr(evaluation, "evaluate_policy", lambda *args, **kwargs: (next(scripted), [EPISODE_STEPS]))
+def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch, capsys):
+    scripted, passed = iter([[-5.0], [-1.0], [-3.0]]), []
+
+    def scripted_evaluation(*args, **kwargs):
+        passed.append(kwargs)
+        return next(scripted), [EPISODE_STEPS]
+
+    monkeypatch.setattr(evaluation, "evaluate_policy", scripted_evaluation)
     model = tiny_sac()
     model.set_logger(configure(None, []))
     saved = []
@@ -172,7 +192,7 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
 
     monkeypatch.setattr(evaluation, "atomic_save", record)
     monkeypatch.setattr(model, "save", lambda file: file.write(b"model"))
-    new_best = []
+    new_best, after_eval = [], []
     callback = NormalizedEvalCallback(
         pendulum(),
         ref_min_score=-11.0,
@@ -180,14 +200,17 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch):
         eval_freq=1,
         best_model_save_path=str(tmp_path),
         callback_on_new_best=_Recorder(new_best),
-        callback_after_eval=_Recorder([]),
+        callback_after_eval=_Recorder(after_eval),
         verbose=1,
-        render=False,
-        deterministic=True,
+        render=True,
+        deterministic=False,
+        warn=False,
     )
     callback.init_callback(model)
     for _ in range(3):
         assert callback.on_step()
+    assert len(after_eval) == 3 and capsys.readouterr().out.count("New best mean reward!") == 2
+    assert all((p["render"], p["deterministic"], p["warn"]) == (True, False, False) for p in passed)
     assert saved == ["last_model.zip", "best_model.zip", "last_model.zip", "best_model.zip", "last_model.zip"]
     assert sorted(os.listdir(tmp_path)) == ["best_model.zip", "last_model.zip"]  # no temporary file left
     assert len(new_best) == 2 and callback.best_mean_reward == -1.0 and callback.last_mean_reward == -3.0
