@@ -308,7 +308,7 @@ def load_model(path: str | os.PathLike) -> OfflineSAC:
     return model
 
 
-def export_metadata(model: OfflineSAC, format: str, source: pathlib.Path | None = None) -> dict[str, Any]:
+def export_metadata(model: OfflineSAC, format: str = "onnx", source: pathlib.Path | None = None) -> dict[str, Any]:
     """The metadata of an export: what the file computes, from which model, with which versions.
 
     :param model: the exported model

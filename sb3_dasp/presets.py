@@ -235,7 +235,7 @@ def default_dataset(name: str) -> str:
     return f"{namespace}/{env}/{level}-v0"
 
 
-def apply_preset(hyperparams: dict[str, Any], algo: str) -> dict[str, Any]:
+def apply_preset(hyperparams: dict[str, Any], algo: str = "dasp") -> dict[str, Any]:
     """
     Expand the ``preset`` key of a zoo configuration into the preset's constructor arguments.
 

@@ -267,3 +267,33 @@ class UncalledModel:
 def test_evaluate_oos_refuses_bad_arguments_before_any_episode(env_id, kwargs, match):
     with pytest.raises(ValueError, match=match):
         evaluate_oos(UncalledModel(), env_id, **kwargs)
+
+
+class FlagModel(ZeroModel):
+    """Zero actions, recording the ``deterministic`` flag of every call."""
+
+    def __init__(self, action_dim: int):
+        super().__init__(action_dim)
+        self.flags: list[bool] = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        self.flags.append(deterministic)
+        return super().predict(observation, state, episode_start, deterministic)
+
+
+def test_evaluate_oos_seeds_every_condition_and_passes_deterministic_on():
+    clean = dict(levels=(), modes=(), n_eval_episodes=2)
+    rows = {seed: evaluate_oos(ZeroModel(3), "Hopper-v5", seed=seed, **clean)[0] for seed in (0, 1)}
+    again = evaluate_oos(ZeroModel(3), "Hopper-v5", seed=0, **clean)[0]
+    assert again["mean_return"] == rows[0]["mean_return"] != rows[1]["mean_return"]  # the seed sets the first reset
+    for deterministic in (True, False):
+        model = FlagModel(3)
+        evaluate_oos(model, "Hopper-v5", deterministic=deterministic, **clean)
+        assert set(model.flags) == {deterministic}
+
+
+def test_make_oos_env_passes_its_settings_to_the_wrapper():
+    env = make_oos_env("Hopper-v5", level="large", mode="push", start_step=7, push_steps=9)
+    wrapper = env.env
+    assert isinstance(wrapper, OOSWrapper)
+    assert (wrapper.level, wrapper.mode, wrapper.start_step, wrapper.push_steps) == ("large", "push", 7, 9)

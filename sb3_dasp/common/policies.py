@@ -54,6 +54,8 @@ class NormalizedFlattenExtractor(FlattenExtractor):
         self.register_buffer("obs_std", th.ones(self.features_dim))
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
+        """:param observations: raw observations, (batch, ...)
+        :return: flattened and normalised, (batch, features_dim)"""
         return (self.flatten(observations) - self.obs_mean) / self.obs_std
 
 
@@ -89,6 +91,11 @@ class OfflineActor(Actor):
         return {**super()._get_constructor_parameters(), "log_std_bounds": self.log_std_bounds}
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        """The pre-tanh Gaussian's mean and log std (clamped to ``log_std_bounds``), as SB3's actor.
+
+        :param obs: observations
+        :return: mean, log std, and no gSDE keyword arguments
+        """
         latent_pi = self.latent_pi(self.extract_features(obs, self.features_extractor))
         # without gSDE, SB3's log_std is an nn.Linear (it annotates the gSDE parameter)
         log_std = th.clamp(fp32_output(cast(nn.Module, self.log_std), latent_pi), *self.log_std_bounds)
@@ -124,6 +131,11 @@ class OfflineActor(Actor):
         return ActorSample(*self.squash(mean, log_std), mean, log_std)
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """A sampled squashed action and its log-probability (see :meth:`squash`).
+
+        :param obs: observations
+        :return: actions in [-1, 1], log-probabilities
+        """
         mean, log_std, _ = self.get_action_dist_params(obs)
         return self.squash(mean, log_std)
 
@@ -264,6 +276,11 @@ class OfflineSACPolicy(SACPolicy):
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> OfflineActor:
+        """The actor: SB3's SAC actor with the log-std bounds, initialised as ``weight_init`` says.
+
+        :param features_extractor: the extractor to share (None: a new one)
+        :return: the actor
+        """
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         actor = OfflineActor(**actor_kwargs, log_std_bounds=self.log_std_bounds)
         if self.weight_init == "authors":
@@ -272,6 +289,11 @@ class OfflineSACPolicy(SACPolicy):
 
     # returns the ensemble, where SB3 annotates a ContinuousCritic (see the critic annotations above)
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> VectorizedCritic:  # type: ignore[override]
+        """The critic ensemble, initialised as ``weight_init`` says.
+
+        :param features_extractor: the extractor to share (None: a new one)
+        :return: the ensemble
+        """
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
         critic = VectorizedCritic(**critic_kwargs)
         # the target critic is made here too and then loads the critic's parameters (SB3's _build)

@@ -78,6 +78,8 @@ class GaussianHead(nn.Module):
         self.log_std_bounds = log_std_bounds
 
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """:param x: inputs, (batch, in_dim)
+        :return: mean and clamped log std, each (batch, out_dim)"""
         mean, log_std = fp32_output(self.out, self.hidden(x)).chunk(2, dim=-1)
         return mean, log_std.clamp(*self.log_std_bounds)
 

@@ -295,7 +295,7 @@ class StagedDataset:
     :param force: Whether :meth:`publish` may replace an existing dataset.
     """
 
-    def __init__(self, dataset_id: str, force: bool):
+    def __init__(self, dataset_id: str, force: bool = False):
         self.dataset_id = dataset_id
         self.force = force
         self.target = dataset_path(dataset_id)
