@@ -10,7 +10,6 @@ from typing import Any
 import minari
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
@@ -103,6 +102,21 @@ def test_train_behavior(behavior: Path) -> None:
     for steps in (100, 200):
         assert SAC.load(behavior / f"pendulum-v1-{steps}.zip").num_timesteps == steps
         assert (behavior / f"pendulum-v1-{steps}-replay_buffer.pkl").is_file()
+
+
+def test_train_behavior_seed_learning_starts_and_episodes(behavior: Path, tmp_path: Path) -> None:
+    argv = ["train-behavior", "Pendulum-v1", "--steps", "200", "--every", "100", "--learning-starts", "50"]
+    argv += ["--n-eval-episodes", "1"]
+    for name, seed in (("again", "0"), ("other", "1")):
+        main([*argv, "--out", str(tmp_path / name), "--seed", seed])
+    folders = {"first": behavior, "again": tmp_path / "again", "other": tmp_path / "other"}
+    models = {name: SAC.load(folder / "pendulum-v1-200.zip") for name, folder in folders.items()}
+    params = {name: model.policy.parameters_to_vector() for name, model in models.items()}
+    np.testing.assert_array_equal(params["again"], params["first"])  # the seed fixes the run
+    assert not np.array_equal(params["other"], params["first"])
+    assert all(model.learning_starts == 50 for model in models.values())
+    with (tmp_path / "again" / "pendulum-v1-returns.csv").open() as file:
+        assert [row[2] for row in csv.reader(file)] == ["0.0", "0.0"]  # one deterministic episode: no spread
 
 
 def test_collect_random_cli(capsys: pytest.CaptureFixture) -> None:
@@ -298,22 +312,33 @@ def test_policy_spaces_must_fit(behavior: Path) -> None:
         collect("Hopper-v5", "local/hopper/bad-v0", behavior / "pendulum-v1-200.zip", size=10)
 
 
-def test_hopper_recipe(tmp_path: Path) -> None:
-    th.set_num_threads(1)
+def test_hopper_recipe(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     folder = tmp_path / "behavior"
     folder.mkdir()
-    SAC("MlpPolicy", "Hopper-v5", buffer_size=10, seed=0).save(folder / "hopper-v5-25000.zip")
-    for steps in (50_000, 75_000, 100_000, 125_000, 400_000):
-        shutil.copy(folder / "hopper-v5-25000.zip", folder / f"hopper-v5-{steps}.zip")
-    ids = hopper_recipe(folder, size=200, random_ratios=[0.7], subset_fractions=[0.5], n_envs=2)
+    SAC("MlpPolicy", "Hopper-v5", buffer_size=10, seed=0).save(folder / "hopper-v5-10.zip")
+    for steps in (20, 30, 40):  # checkpoints of other steps than the shared run's, named by the flags
+        shutil.copy(folder / "hopper-v5-10.zip", folder / f"hopper-v5-{steps}.zip")
+    argv = ["hopper-recipe", "--behavior-dir", str(folder), "--size", "200", "--namespace", "mine", "--seed", "3"]
+    argv += ["--random-ratios", "0.7", "--subset-fractions", "0.5", "--n-envs", "2", "--threads", "1"]
+    argv += ["--medium-steps", "20", "--expert-steps", "30", "--replay-steps", "10", "40"]
+    main(argv)
+    ids = dict(line.split(": ") for line in capsys.readouterr().out.splitlines())
     assert sorted(ids) == sorted(
         ["random", "medium", "expert", "medium-expert", "medium-replay", "expert-random70", "medium-100"]
     )
+    assert all(dataset_id == f"mine/hopper/{level}-v0" for level, dataset_id in ids.items())
     sizes = {level: minari.load_dataset(dataset_id).total_steps for level, dataset_id in ids.items()}
     assert sizes == {**dict.fromkeys(ids, 200), "medium-expert": 400, "medium-100": 100}
     assert minari.load_dataset(ids["expert-random70"]).storage.metadata["provenance"]["n_random"] == 140
-    with pytest.raises(FileExistsError):
-        hopper_recipe(folder, size=200, random_ratios=[0.7], subset_fractions=[0.5], n_envs=2)
+    provenance = {level: minari.load_dataset(ids[level]).storage.metadata["provenance"] for level in ids}
+    assert "hopper-v5-20.zip" in str(provenance["medium"]) and "hopper-v5-30.zip" in str(provenance["expert"])
+    assert all(f"hopper-v5-{steps}.zip" in str(provenance["medium-replay"]) for steps in (10, 40))
+    first = next(minari.load_dataset(ids["medium"]).iterate_episodes()).observations
+    with pytest.raises(SystemExit) as error:
+        main(argv)
+    assert error.value.code == 2 and "--force" in capsys.readouterr().err
+    main([*argv, "--seed", "4", "--force"])  # the later --seed wins: other data replaces the first
+    assert not np.array_equal(next(minari.load_dataset(ids["medium"]).iterate_episodes()).observations, first)
 
 
 def test_hopper_recipe_checks_its_levels_and_checkpoints_before_writing(tmp_path: Path, datasets_path: Path) -> None:

@@ -11,7 +11,7 @@ from minari import MinariDataset
 
 from sb3_dasp.datasets.behavior import export_policy, train_behavior
 from sb3_dasp.datasets.publish import DatasetBusyError
-from sb3_dasp.datasets.recipes import hopper_recipe
+from sb3_dasp.datasets.recipes import HOPPER_EXPERT_STEPS, HOPPER_MEDIUM_STEPS, HOPPER_REPLAY_STEPS, hopper_recipe
 from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, mix, replay, subset
 
@@ -127,6 +127,15 @@ def make_parser() -> argparse.ArgumentParser:
     cmd.add_argument("--seed", type=int, default=0, help="base seed: collections seed, seed + 1, ...; mixes seed")
     cmd.add_argument("--random-ratios", type=float, nargs="+", default=[0.5, 0.7, 0.9], help="expert-random mixes")
     cmd.add_argument("--subset-fractions", type=float, nargs="+", default=[0.2, 0.5, 0.8], help="medium subsets")
+    cmd.add_argument("--medium-steps", type=int, default=HOPPER_MEDIUM_STEPS, help="checkpoint of the medium policy")
+    cmd.add_argument("--expert-steps", type=int, default=HOPPER_EXPERT_STEPS, help="checkpoint of the expert policy")
+    cmd.add_argument(
+        "--replay-steps",
+        type=int,
+        nargs="+",
+        default=list(HOPPER_REPLAY_STEPS),
+        help="checkpoints rolled out for medium-replay when the medium one saved no replay buffer",
+    )
     cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together during collection")
     cmd.add_argument("--force", action="store_true", help="replace existing datasets")
     cmd.set_defaults(
@@ -137,6 +146,9 @@ def make_parser() -> argparse.ArgumentParser:
             a.seed,
             a.random_ratios,
             a.subset_fractions,
+            a.medium_steps,
+            a.expert_steps,
+            a.replay_steps,
             n_envs=a.n_envs,
             force=a.force,
         )
