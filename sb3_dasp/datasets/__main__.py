@@ -3,17 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch as th
 from minari import MinariDataset
 
 from sb3_dasp.datasets.behavior import export_policy, train_behavior
 from sb3_dasp.datasets.publish import DatasetBusyError
-from sb3_dasp.datasets.recipes import HOPPER_EXPERT_STEPS, HOPPER_MEDIUM_STEPS, HOPPER_REPLAY_STEPS, hopper_recipe
+from sb3_dasp.datasets.recipes import hopper_recipe
 from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, mix, replay, subset
+
+
+def default(func: Callable[..., Any], name: str) -> Any:
+    """The default of ``func``'s argument ``name``, so that each command's defaults are its function's.
+
+    :param func: the function a command calls
+    :param name: the argument
+    :return: its default (a tuple as a list, as argparse gives a ``nargs`` option)
+    """
+    value = inspect.signature(func).parameters[name].default
+    return list(value) if isinstance(value, tuple) else value
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -28,20 +41,39 @@ def make_parser() -> argparse.ArgumentParser:
     output.add_argument("--dataset-id", required=True, help="id of the new dataset, e.g. local/hopper/medium-v0")
     output.add_argument("--force", action="store_true", help="replace an existing dataset with this id")
     refs = argparse.ArgumentParser(add_help=False)
-    refs.add_argument("--ref-min-score", type=float, help="random reference return (default: D4RL's if known)")
-    refs.add_argument("--ref-max-score", type=float, help="expert reference return (default: D4RL's if known)")
+    refs.add_argument("--ref-min-score", type=float, help="random reference return (None: D4RL's if known)")
+    refs.add_argument("--ref-max-score", type=float, help="expert reference return (None: D4RL's if known)")
 
     parser = argparse.ArgumentParser(prog="python -m sb3_dasp.datasets", description=__doc__)
     commands = parser.add_subparsers(required=True, metavar="command")
+    shown = argparse.ArgumentDefaultsHelpFormatter  # each command's --help gives its defaults, its function's
 
-    cmd = commands.add_parser("train-behavior", parents=[common], help="train SB3 SAC online, checkpointing")
+    cmd = commands.add_parser(
+        "train-behavior", formatter_class=shown, parents=[common], help="train SB3 SAC online, checkpointing"
+    )
     cmd.add_argument("env_id", help="Gymnasium environment id, e.g. Hopper-v5")
-    cmd.add_argument("--steps", type=int, default=400_000, help="environment steps")
-    cmd.add_argument("--every", type=int, default=25_000, help="steps between checkpoints")
-    cmd.add_argument("--out", default="behavior", help="folder of the checkpoints and of <prefix>-returns.csv")
-    cmd.add_argument("--seed", type=int, default=0, help="seed of SAC and of the environments")
-    cmd.add_argument("--learning-starts", type=int, default=10_000, help="random steps before learning")
-    cmd.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic episodes per evaluation")
+    cmd.add_argument("--steps", type=int, default=default(train_behavior, "steps"), help="environment steps")
+    cmd.add_argument("--every", type=int, default=default(train_behavior, "every"), help="steps between checkpoints")
+    cmd.add_argument(
+        "--out",
+        default=default(train_behavior, "out_dir"),
+        help="folder of the checkpoints and of <prefix>-returns.csv",
+    )
+    cmd.add_argument(
+        "--seed", type=int, default=default(train_behavior, "seed"), help="seed of SAC and of the environments"
+    )
+    cmd.add_argument(
+        "--learning-starts",
+        type=int,
+        default=default(train_behavior, "learning_starts"),
+        help="random steps before learning",
+    )
+    cmd.add_argument(
+        "--n-eval-episodes",
+        type=int,
+        default=default(train_behavior, "n_eval_episodes"),
+        help="deterministic episodes per evaluation",
+    )
     cmd.add_argument("--save-replay-buffer", action="store_true", help="also save the replay buffer at checkpoints")
     cmd.add_argument("--force", action="store_true", help="replace an earlier run of this environment in --out")
     cmd.set_defaults(
@@ -58,25 +90,36 @@ def make_parser() -> argparse.ArgumentParser:
         )
     )
 
-    cmd = commands.add_parser("export-policy", parents=[common], help="save the actor of a SAC checkpoint alone")
+    cmd = commands.add_parser(
+        "export-policy", formatter_class=shown, parents=[common], help="save the actor of a SAC checkpoint alone"
+    )
     cmd.add_argument("checkpoint", help="SB3 SAC model zip")
     cmd.add_argument("--out", required=True, help="actor file to write (.zip)")
     cmd.add_argument("--force", action="store_true", help="replace an existing --out file")
     cmd.set_defaults(func=lambda a: export_policy(a.checkpoint, a.out, a.force))
 
-    cmd = commands.add_parser("collect", parents=[output, refs], help="roll out policies into a dataset")
+    cmd = commands.add_parser(
+        "collect", formatter_class=shown, parents=[output, refs], help="roll out policies into a dataset"
+    )
     cmd.add_argument("env_id", help="Gymnasium environment id, e.g. Hopper-v5")
     cmd.add_argument(
         "--policy",
         nargs="+",
-        default=["random"],
+        default=[default(collect, "policy")],
         help="'random', a shipped level ('medium') or SB3 SAC / actor zips (several: equal shares, in order)",
     )
-    cmd.add_argument("--size", type=int, default=1_000_000, help="number of transitions")
-    cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together")
-    cmd.add_argument("--seed", type=int, default=0, help="seed of the environments and the sampled actions")
-    cmd.add_argument("--deterministic", action="store_true", help="deterministic actions (default: sampled)")
-    cmd.add_argument("--chunk-steps", type=int, default=100_000, help="transitions kept in memory between writes")
+    cmd.add_argument("--size", type=int, default=default(collect, "size"), help="number of transitions")
+    cmd.add_argument("--n-envs", type=int, default=default(collect, "n_envs"), help="environments stepped together")
+    cmd.add_argument(
+        "--seed", type=int, default=default(collect, "seed"), help="seed of the environments and the sampled actions"
+    )
+    cmd.add_argument("--deterministic", action="store_true", help="deterministic actions instead of sampled ones")
+    cmd.add_argument(
+        "--chunk-steps",
+        type=int,
+        default=default(collect, "chunk_steps"),
+        help="transitions kept in memory between writes",
+    )
     cmd.set_defaults(
         func=lambda a: collect(
             a.env_id,
@@ -93,50 +136,94 @@ def make_parser() -> argparse.ArgumentParser:
         )
     )
 
-    cmd = commands.add_parser("mix", parents=[output], help="mix expert and random data with an exact ratio")
+    cmd = commands.add_parser(
+        "mix", formatter_class=shown, parents=[output], help="mix expert and random data with an exact ratio"
+    )
     cmd.add_argument("--expert", required=True, help="id of the expert dataset")
     cmd.add_argument("--random", required=True, help="id of the random dataset")
-    cmd.add_argument("--random-ratio", type=float, default=0.7, help="proportion of random transitions, in [0, 1]")
-    cmd.add_argument("--size", type=int, default=1_000_000, help="number of transitions")
-    cmd.add_argument("--seed", type=int, default=0, help="seed of the episode draws")
+    cmd.add_argument(
+        "--random-ratio", type=float, default=default(mix, "random_ratio"), help="proportion of random transitions"
+    )
+    cmd.add_argument("--size", type=int, default=default(mix, "size"), help="number of transitions")
+    cmd.add_argument("--seed", type=int, default=default(mix, "seed"), help="seed of the episode draws")
     cmd.set_defaults(
         func=lambda a: mix(a.expert, a.random, a.dataset_id, a.random_ratio, a.size, a.seed, a.force),
     )
 
-    cmd = commands.add_parser("subset", parents=[output], help="random episodes of a dataset, exact size")
+    cmd = commands.add_parser(
+        "subset", formatter_class=shown, parents=[output], help="random episodes of a dataset, exact size"
+    )
     cmd.add_argument("source_id", help="id of the dataset to draw episodes from")
-    cmd.add_argument("--size", type=int, default=200_000, help="number of transitions")
-    cmd.add_argument("--seed", type=int, default=0, help="seed of the episode draws")
+    cmd.add_argument("--size", type=int, default=default(subset, "size"), help="number of transitions")
+    cmd.add_argument("--seed", type=int, default=default(subset, "seed"), help="seed of the episode draws")
     cmd.set_defaults(func=lambda a: subset(a.source_id, a.dataset_id, a.size, a.seed, a.force))
 
-    cmd = commands.add_parser("combine", parents=[output], help="concatenate datasets (e.g. medium-expert)")
+    cmd = commands.add_parser(
+        "combine", formatter_class=shown, parents=[output], help="concatenate datasets (e.g. medium-expert)"
+    )
     cmd.add_argument("source_ids", nargs="+", help="ids of the datasets, in order")
     cmd.set_defaults(func=lambda a: combine(a.source_ids, a.dataset_id, a.force))
 
-    cmd = commands.add_parser("replay", parents=[output, refs], help="an SB3 replay buffer as a dataset")
+    cmd = commands.add_parser(
+        "replay", formatter_class=shown, parents=[output, refs], help="an SB3 replay buffer as a dataset"
+    )
     cmd.add_argument("buffer", help="replay buffer .pkl saved by train-behavior --save-replay-buffer")
-    cmd.add_argument("--env", default="Hopper-v5", help="environment id the buffer was filled in")
+    cmd.add_argument("--env", default=default(replay, "env_id"), help="environment id the buffer was filled in")
     cmd.set_defaults(
         func=lambda a: replay(a.buffer, a.dataset_id, a.env, a.ref_min_score, a.ref_max_score, a.force),
     )
 
-    cmd = commands.add_parser("hopper-recipe", parents=[common], help="build the Hopper-v5 benchmark datasets")
-    cmd.add_argument("--behavior-dir", default="../shared/behavior", help="folder of hopper-v5-<steps>.zip")
-    cmd.add_argument("--size", type=int, default=1_000_000, help="transitions of each collected level")
-    cmd.add_argument("--namespace", default="local", help="Minari namespace of the ids: <namespace>/hopper/<level>-v0")
-    cmd.add_argument("--seed", type=int, default=0, help="base seed: collections seed, seed + 1, ...; mixes seed")
-    cmd.add_argument("--random-ratios", type=float, nargs="+", default=[0.5, 0.7, 0.9], help="expert-random mixes")
-    cmd.add_argument("--subset-fractions", type=float, nargs="+", default=[0.2, 0.5, 0.8], help="medium subsets")
-    cmd.add_argument("--medium-steps", type=int, default=HOPPER_MEDIUM_STEPS, help="checkpoint of the medium policy")
-    cmd.add_argument("--expert-steps", type=int, default=HOPPER_EXPERT_STEPS, help="checkpoint of the expert policy")
+    cmd = commands.add_parser(
+        "hopper-recipe", formatter_class=shown, parents=[common], help="build the Hopper-v5 benchmark datasets"
+    )
+    cmd.add_argument(
+        "--behavior-dir", default=default(hopper_recipe, "behavior_dir"), help="folder of hopper-v5-<steps>.zip"
+    )
+    cmd.add_argument("--size", type=int, default=default(hopper_recipe, "size"), help="transitions of each level")
+    cmd.add_argument(
+        "--namespace",
+        default=default(hopper_recipe, "namespace"),
+        help="Minari namespace of the ids: <namespace>/hopper/<level>-v0",
+    )
+    cmd.add_argument(
+        "--seed", type=int, default=default(hopper_recipe, "seed"), help="base seed: collections seed, seed + 1, ..."
+    )
+    cmd.add_argument(
+        "--random-ratios",
+        type=float,
+        nargs="+",
+        default=default(hopper_recipe, "random_ratios"),
+        help="expert-random mixes",
+    )
+    cmd.add_argument(
+        "--subset-fractions",
+        type=float,
+        nargs="+",
+        default=default(hopper_recipe, "subset_fractions"),
+        help="medium subsets",
+    )
+    cmd.add_argument(
+        "--medium-steps",
+        type=int,
+        default=default(hopper_recipe, "medium_steps"),
+        help="checkpoint of the medium policy",
+    )
+    cmd.add_argument(
+        "--expert-steps",
+        type=int,
+        default=default(hopper_recipe, "expert_steps"),
+        help="checkpoint of the expert policy",
+    )
     cmd.add_argument(
         "--replay-steps",
         type=int,
         nargs="+",
-        default=list(HOPPER_REPLAY_STEPS),
+        default=default(hopper_recipe, "replay_steps"),
         help="checkpoints rolled out for medium-replay when the medium one saved no replay buffer",
     )
-    cmd.add_argument("--n-envs", type=int, default=16, help="environments stepped together during collection")
+    cmd.add_argument(
+        "--n-envs", type=int, default=default(hopper_recipe, "n_envs"), help="environments stepped together"
+    )
     cmd.add_argument("--force", action="store_true", help="replace existing datasets")
     cmd.set_defaults(
         func=lambda a: hopper_recipe(

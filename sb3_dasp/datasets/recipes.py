@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_dasp.datasets.behavior import load_policy
+from sb3_dasp.datasets.behavior import checkpoint_prefix, load_policy
 from sb3_dasp.datasets.publish import check_new_dataset_id
 from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, mix, replay, subset
@@ -59,9 +59,9 @@ def hopper_recipe(
     :param force: Replace existing datasets.
     :return: Dataset id of each level.
     """
-    folder = Path(behavior_dir)
-    checkpoint = {steps: folder / f"hopper-v5-{steps}.zip" for steps in {medium_steps, expert_steps, *replay_steps}}
-    buffer = folder / f"hopper-v5-{medium_steps}-replay_buffer.pkl"
+    folder, prefix = Path(behavior_dir), checkpoint_prefix("Hopper-v5")  # the names train_behavior writes
+    checkpoint = {steps: folder / f"{prefix}-{steps}.zip" for steps in {medium_steps, expert_steps, *replay_steps}}
+    buffer = folder / f"{prefix}-{medium_steps}-replay_buffer.pkl"
     needed = [checkpoint[medium_steps], checkpoint[expert_steps]]
     if not buffer.exists():
         needed += [checkpoint[steps] for steps in replay_steps]
