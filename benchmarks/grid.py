@@ -40,7 +40,7 @@ from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.dasp.dasp import DASP_SCHEDULES
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized
-from sb3_dasp.oos import evaluate_oos
+from sb3_dasp.oos import DEFAULT_START_STEP, evaluate_oos
 
 #: Settings that may differ between the invocations of one grid.
 FREE_SETTINGS = ("out_dir", "datasets_path")
@@ -87,7 +87,7 @@ class Settings:
     precision: str = "fp32"
     oos: bool = False
     oos_episodes: int = 10
-    oos_start_step: int = 500
+    oos_start_step: int = DEFAULT_START_STEP
     datasets_path: str = ""
     threads: int = 1
 

@@ -48,6 +48,7 @@ from benchmarks.presets import DEFAULT_CONFIGS, PRESETS, make_preset
 from benchmarks.report import markdown_tables, write_report
 from sb3_dasp.common.precision import PRECISIONS
 from sb3_dasp.dasp.dasp import DASP_SCHEDULES
+from sb3_dasp.oos import DEFAULT_START_STEP
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -80,7 +81,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32")
     parser.add_argument("--oos", action="store_true", help="evaluate the final models on OOS-MuJoCo")
     parser.add_argument("--oos-episodes", type=int, default=10)
-    parser.add_argument("--oos-start-step", type=int, default=500, help="agent steps before the perturbation")
+    parser.add_argument(
+        "--oos-start-step", type=int, default=DEFAULT_START_STEP, help="agent steps before the perturbation"
+    )
     parser.add_argument("--workers", type=int, default=2, help="local worker processes")
     parser.add_argument("--threads", type=int, default=1, help="PyTorch threads of each cell")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the cells on a Ray cluster ('local': start one)")

@@ -28,6 +28,10 @@ from sb3_dasp.common.validation import check_number
 from sb3_dasp.evaluation import DatasetLike, evaluate_normalized, reference_scores
 
 OOS_LEVELS = ("slight", "moderate", "large")
+#: Agent steps before the perturbation, OSR's protocol.
+DEFAULT_START_STEP = 500
+#: Agent steps the force of the ``"push"`` mode lasts.
+DEFAULT_PUSH_STEPS = 5
 OOS_MODES = ("freeze", "push")
 
 #: Extra zero-action environment steps of the ``"freeze"`` mode (OSR: ``knock_level * 5``).
@@ -89,8 +93,8 @@ class OOSWrapper(gym.Wrapper):
         env: gym.Env,
         level: str = "slight",
         mode: str = "freeze",
-        start_step: int = 500,
-        push_steps: int = 5,
+        start_step: int = DEFAULT_START_STEP,
+        push_steps: int = DEFAULT_PUSH_STEPS,
         push_direction: tuple[float, float, float] = (-1.0, 0.0, 0.0),
     ):
         super().__init__(env)
@@ -191,8 +195,8 @@ def make_oos_env(
     env_id: str,
     level: str = "slight",
     mode: str = "freeze",
-    start_step: int = 500,
-    push_steps: int = 5,
+    start_step: int = DEFAULT_START_STEP,
+    push_steps: int = DEFAULT_PUSH_STEPS,
 ) -> gym.Env:
     """
     Make ``env_id`` with ``OOSWrapper`` inside its registered time limit (OSR's protocol: the freeze steps do not
@@ -220,8 +224,8 @@ def evaluate_oos(
     seed: int = 0,
     ref_min_score: float | None = None,
     ref_max_score: float | None = None,
-    start_step: int = 500,
-    push_steps: int = 5,
+    start_step: int = DEFAULT_START_STEP,
+    push_steps: int = DEFAULT_PUSH_STEPS,
     deterministic: bool = True,
 ) -> list[dict[str, Any]]:
     """
