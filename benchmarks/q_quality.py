@@ -48,6 +48,7 @@ from sb3_dasp.common.actions import scale_actions
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.datasets import resolve_dataset
+from sb3_dasp.sac_n.sac_n import SACN
 
 
 def discounted_returns(rewards: np.ndarray, terminated: bool, gamma: float) -> np.ndarray:
@@ -97,14 +98,7 @@ def returns_to_go(
     return np.concatenate(observations), np.concatenate(actions), np.concatenate(returns), trajectories
 
 
-def entropy_coefficient(model: OfflineSAC) -> float:
-    """The entropy coefficient the critics' target uses: the learned one, or the fixed ``ent_coef``."""
-    if model.ent_coef_optimizer is not None:
-        return float(model.log_ent_coef.detach().exp().item())
-    return float(model.ent_coef_tensor.item())
-
-
-def entropy_to_go(model: OfflineSAC, trajectories: list[Trajectory], gamma: float, seed: int) -> np.ndarray:
+def entropy_to_go(model: SACN, trajectories: list[Trajectory], gamma: float, seed: int) -> np.ndarray:
     """The entropy part of the critics' soft target, summed along each kept transition's own data trajectory.
 
     The critics learn a soft Q: their target ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))`` adds
@@ -119,7 +113,7 @@ def entropy_to_go(model: OfflineSAC, trajectories: list[Trajectory], gamma: floa
     :param seed: seed of the actions' draw
     :return: ``E`` of the kept transitions, in :func:`returns_to_go`'s order
     """
-    alpha = entropy_coefficient(model)
+    alpha = float(model.current_ent_coef())
     next_states = np.concatenate([observations[1:] for observations, _, _ in trajectories])
     model.policy.set_training_mode(False)
     generator_state = th.random.get_rng_state()

@@ -289,7 +289,7 @@ def test_entropy_to_go_is_the_soft_targets_entropy_bonus_along_the_data(hopper_d
     h = -0.5 * log_prob.astype(np.float64)  # -alpha log pi at each next state
     expected = [0.9 * h[0] + 0.81 * h[1], 0.9 * h[1], 0.0, 0.9 * h[3] + 0.81 * h[4]]  # no bonus after a termination
     np.testing.assert_allclose(entropy, expected, rtol=1e-6)
-    assert q_quality.entropy_coefficient(model) == 0.5
+    assert float(model.current_ent_coef()) == 0.5
 
 
 def test_oos_table_leaves_out_unperturbed_seeds():

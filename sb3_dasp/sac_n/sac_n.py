@@ -127,7 +127,7 @@ class SACN(OfflineSAC):
         pi = ActorSample(*(tensor[:batch_size] for tensor in sample))
         next_actions = sample.actions[batch_size:].detach()
         next_log_prob = sample.log_prob[batch_size:].detach()
-        ent_coef = self._ent_coef()
+        ent_coef = self.current_ent_coef()
         if update_ent_coef:
             self._update_ent_coef(pi.log_prob)
         return TrainBatch(data, pi, next_actions, next_log_prob, ent_coef)
@@ -147,8 +147,11 @@ class SACN(OfflineSAC):
         self.ent_coef_optimizer.step()
         self._train_stats["ent_coef_loss"] = ent_coef_loss.detach()
 
-    def _ent_coef(self) -> th.Tensor:
-        """The entropy coefficient as it is now: the fixed one, or exp of the learned log (detached)."""
+    def current_ent_coef(self) -> th.Tensor:
+        """The entropy coefficient as it is now: the fixed one, or exp of the learned log (detached).
+
+        :return: a scalar tensor
+        """
         if self.log_ent_coef is None:
             return self.ent_coef_tensor
         return th.exp(self.log_ent_coef.detach())
