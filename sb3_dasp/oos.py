@@ -32,6 +32,8 @@ OOS_LEVELS = ("slight", "moderate", "large")
 DEFAULT_START_STEP = 500
 #: Agent steps the force of the ``"push"`` mode lasts.
 DEFAULT_PUSH_STEPS = 5
+#: Direction of the force of the ``"push"`` mode, world frame: backwards, against the direction of running.
+DEFAULT_PUSH_DIRECTION = (-1.0, 0.0, 0.0)
 OOS_MODES = ("freeze", "push")
 
 #: Extra zero-action environment steps of the ``"freeze"`` mode (OSR: ``knock_level * 5``).
@@ -95,7 +97,7 @@ class OOSWrapper(gym.Wrapper):
         mode: str = "freeze",
         start_step: int = DEFAULT_START_STEP,
         push_steps: int = DEFAULT_PUSH_STEPS,
-        push_direction: tuple[float, float, float] = (-1.0, 0.0, 0.0),
+        push_direction: tuple[float, float, float] = DEFAULT_PUSH_DIRECTION,
     ):
         super().__init__(env)
         _check_choice("level", level, OOS_LEVELS)
@@ -197,6 +199,7 @@ def make_oos_env(
     mode: str = "freeze",
     start_step: int = DEFAULT_START_STEP,
     push_steps: int = DEFAULT_PUSH_STEPS,
+    push_direction: tuple[float, float, float] = DEFAULT_PUSH_DIRECTION,
 ) -> gym.Env:
     """
     Make ``env_id`` with ``OOSWrapper`` inside its registered time limit (OSR's protocol: the freeze steps do not
@@ -207,9 +210,10 @@ def make_oos_env(
     :param mode: ``"freeze"`` or ``"push"``, see ``OOSWrapper``.
     :param start_step: Number of agent steps after which the perturbation starts.
     :param push_steps: Number of agent steps the force of ``"push"`` lasts.
+    :param push_direction: Direction of the force of ``"push"`` in the world frame (normalised).
     :return: ``TimeLimit(OOSWrapper(env))`` (no TimeLimit when the env registers no ``max_episode_steps``).
     """
-    env = OOSWrapper(gym.make(env_id, max_episode_steps=-1), level, mode, start_step, push_steps)
+    env = OOSWrapper(gym.make(env_id, max_episode_steps=-1), level, mode, start_step, push_steps, push_direction)
     max_episode_steps = gym.spec(env_id).max_episode_steps
     return TimeLimit(env, max_episode_steps) if max_episode_steps is not None else env
 
@@ -227,6 +231,7 @@ def evaluate_oos(
     start_step: int = DEFAULT_START_STEP,
     push_steps: int = DEFAULT_PUSH_STEPS,
     deterministic: bool = True,
+    push_direction: tuple[float, float, float] = DEFAULT_PUSH_DIRECTION,
 ) -> list[dict[str, Any]]:
     """
     OOS-MuJoCo evaluation (paper Table 3): score of a policy on the clean env and under each perturbation.
@@ -251,6 +256,7 @@ def evaluate_oos(
     :param start_step: Number of agent steps after which the perturbation starts.
     :param push_steps: Number of agent steps the force of ``"push"`` lasts.
     :param deterministic: Whether to use deterministic actions.
+    :param push_direction: Direction of the force of ``"push"`` in the world frame (normalised).
     :return: One dict per condition, the clean one first (``mode`` and ``level`` ``None``), with keys ``env_id``,
         ``mode``, ``level``, ``score``, ``score_std``, ``score_kind`` (``"normalized"`` or ``"return"``),
         ``mean_return``, ``std_return``, ``mean_episode_length``, ``perturbed_fraction`` and ``decrease`` (%).
@@ -269,7 +275,7 @@ def evaluate_oos(
         Monitor(
             gym.make(env_id)
             if mode is None or level is None
-            else make_oos_env(env_id, level, mode, start_step, push_steps)
+            else make_oos_env(env_id, level, mode, start_step, push_steps, push_direction)
         )
         for mode, level in conditions
     ]

@@ -293,7 +293,22 @@ def test_evaluate_oos_seeds_every_condition_and_passes_deterministic_on():
 
 
 def test_make_oos_env_passes_its_settings_to_the_wrapper():
-    env = make_oos_env("Hopper-v5", level="large", mode="push", start_step=7, push_steps=9)
+    env = make_oos_env("Hopper-v5", level="large", mode="push", start_step=7, push_steps=9, push_direction=(0, 0, 3))
     wrapper = env.env
     assert isinstance(wrapper, OOSWrapper)
     assert (wrapper.level, wrapper.mode, wrapper.start_step, wrapper.push_steps) == ("large", "push", 7, 9)
+    assert wrapper.push_force[:2].tolist() == [0.0, 0.0] and wrapper.push_force[2] > 0  # upwards, normalised
+    np.testing.assert_allclose(np.linalg.norm(wrapper.push_force), np.linalg.norm(env_force("large")))
+
+
+def env_force(level: str) -> np.ndarray:
+    env = make_oos_env("Hopper-v5", level=level, mode="push")
+    return env.env.push_force
+
+
+def test_evaluate_oos_pushes_in_the_direction_given():
+    kwargs = dict(levels=("large",), modes=("push",), n_eval_episodes=1, start_step=5)
+    backwards, upwards = (
+        evaluate_oos(ZeroModel(3), "Hopper-v5", **kwargs, push_direction=d)[1] for d in ((-1, 0, 0), (0, 0, 1))
+    )
+    assert backwards["mean_return"] != upwards["mean_return"]
