@@ -10,6 +10,7 @@ from typing import Any
 import minari
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
@@ -55,6 +56,11 @@ def all_arrays(dataset: minari.MinariDataset) -> list[np.ndarray]:
     ]
 
 
+def same_data(first_id: str, second_id: str) -> bool:
+    first, second = all_arrays(minari.load_dataset(first_id)), all_arrays(minari.load_dataset(second_id))
+    return len(first) == len(second) and all(np.array_equal(x, y) for x, y in zip(first, second, strict=True))
+
+
 def assert_same_data(first_id: str, second_id: str) -> None:
     for x, y in zip(all_arrays(minari.load_dataset(first_id)), all_arrays(minari.load_dataset(second_id)), strict=True):
         np.testing.assert_array_equal(x, y)
@@ -88,10 +94,16 @@ def test_replay_refuses_a_pickle_that_is_not_a_replay_buffer(tmp_path: Path, cap
     assert refused.value.code == 2 and "holds a dict, not an SB3 ReplayBuffer" in capsys.readouterr().err
 
 
-def test_threads_below_one_are_refused(capsys: pytest.CaptureFixture) -> None:
+def test_threads_below_one_are_refused(capsys: pytest.CaptureFixture, datasets_path: Path) -> None:
     with pytest.raises(SystemExit) as refused:
         main(["collect", "Pendulum-v1", "--dataset-id", "local/pendulum/x-v0", "--threads", "0"])
     assert refused.value.code == 2 and "--threads 0 must be at least 1" in capsys.readouterr().err
+    threads = th.get_num_threads()
+    try:
+        main(["collect", "Pendulum-v1", "--dataset-id", "local/pendulum/x-v0", "--size", "10", "--threads", "2"])
+        assert th.get_num_threads() == 2
+    finally:
+        th.set_num_threads(threads)
 
 
 def test_train_behavior(behavior: Path) -> None:
@@ -208,11 +220,15 @@ def test_mix_subset_combine_exact() -> None:
     provenance = mixed.storage.metadata["provenance"]
     assert provenance["random_ratio"] == 0.7 and provenance["n_random"] == 700
     assert provenance["sources"] == ["local/pendulum/expert-v0", "local/pendulum/random-v0"]
+    mix("local/pendulum/expert-v0", "local/pendulum/random-v0", "local/pendulum/mix1-v0", 0.7, size=1000, seed=1)
+    assert not same_data("local/pendulum/mix-v0", "local/pendulum/mix1-v0")  # another seed draws other episodes
 
     part = subset("local/pendulum/random-v0", "local/pendulum/part-v0", size=250, seed=1)
     subset("local/pendulum/random-v0", "local/pendulum/part2-v0", size=250, seed=1)
     assert part.total_steps == 250 and part.storage.metadata["provenance"]["seed"] == 1
     assert_same_data("local/pendulum/part-v0", "local/pendulum/part2-v0")
+    subset("local/pendulum/random-v0", "local/pendulum/part3-v0", size=250, seed=2)
+    assert not same_data("local/pendulum/part-v0", "local/pendulum/part3-v0")
 
     both = combine(["local/pendulum/random-v0", "local/pendulum/expert-v0"], "local/pendulum/both-v0")
     assert both.total_steps == 1600
@@ -225,6 +241,10 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     checkpoint = str(behavior / "pendulum-v1-200.zip")
     ids = {name: f"local/pendulum/{name}-v0" for name in ("random", "expert", "expert-py", "mix", "mix-py", "part")}
     main(["collect", "Pendulum-v1", "--dataset-id", ids["random"], "--size", "300", "--n-envs", "2", "--seed", "5"])
+    collect("Pendulum-v1", "local/pendulum/random-py-v0", size=300, n_envs=2, seed=5)
+    assert_same_data(ids["random"], "local/pendulum/random-py-v0")
+    collect("Pendulum-v1", "local/pendulum/random-3-v0", size=300, n_envs=3, seed=5)  # three envs: other data
+    assert not same_data(ids["random"], "local/pendulum/random-3-v0")
     expert = ["--size", "200", "--n-envs", "2", "--policy", checkpoint, "--deterministic"]
     main(["collect", "Pendulum-v1", "--dataset-id", ids["expert"], *expert])
     collect("Pendulum-v1", ids["expert-py"], checkpoint, size=200, n_envs=2, deterministic=True)
@@ -256,6 +276,8 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     main(["replay", buffer, "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/replay-v0", *refs])
     metadata = minari.load_dataset("local/pendulum/replay-v0").storage.metadata
     assert (metadata["ref_min_score"], metadata["ref_max_score"]) == (-1500.0, -100.0)
+    main(["replay", buffer, "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/replay-v0", "--force"])
+    assert "ref_min_score" not in minari.load_dataset("local/pendulum/replay-v0").storage.metadata  # replaced
 
     main(["export-policy", checkpoint, "--out", str(tmp_path / "actor.zip")])
     with pytest.raises(SystemExit) as refused:
