@@ -253,6 +253,14 @@ def test_save_load_round_trip(algo, hopper_dataset, tmp_path):
     assert resumed.num_timesteps == 30
 
 
+def test_save_passes_exclude_and_include_on_to_sb3(hopper_dataset, tmp_path):
+    model = make(SACN, hopper_dataset)
+    model.save(tmp_path / "model", exclude=["gamma"], include=["_train_stats"])
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert "gamma" not in data and "_train_stats" in data and "tau" in data
+
+
 @algos
 def test_saved_arguments_are_restored(algo, hopper_dataset, tmp_path):
     own = {EDAC: {"eta": 0.5}, RORL: {"q_ood_reg": 0.25}, DASP: {"dasp_alpha": 3.0, "q_ood_reg": 0.25}}.get(algo, {})

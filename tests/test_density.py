@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_dasp import DASP, DASPModel
 from sb3_dasp.common.torch_utils import frozen, kl_diag_normal
-from sb3_dasp.dasp.density import kl_standard_normal
+from sb3_dasp.dasp.density import GaussianHead, kl_standard_normal
 from tests.helpers import collect, point_mass_policy
 
 TINY = dict(
@@ -280,3 +280,13 @@ def test_critic_term_alone_uses_the_model(point_dataset):
     assert model.policy.dasp_model.is_trained  # the critic term uses the model, so it is pretrained
     assert "dasp_critic_penalty" in model._train_stats and "dasp_actor_loss" not in model._train_stats
     assert all(th.isfinite(p).all() for p in model.critic.parameters())
+
+
+def test_gaussian_head_clamps_the_log_std_to_its_bounds():
+    head = GaussianHead(4, 8, 3, log_std_bounds=(-1.0, 0.5))
+    with th.no_grad():
+        head.out.bias[3:] = th.tensor([-9.0, 0.0, 9.0])  # the log-std half of the output
+        head.out.weight.zero_()
+    mean, log_std = head(th.randn(5, 4))
+    assert mean.shape == log_std.shape == (5, 3)
+    assert log_std[:, 0].eq(-1.0).all() and log_std[:, 1].eq(0.0).all() and log_std[:, 2].eq(0.5).all()
