@@ -21,6 +21,7 @@ carry and logs the D4RL normalised score (``eval/normalized_score``) during trai
 import argparse
 import sys
 import warnings
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -149,7 +150,8 @@ class OfflineExperimentManager(ExperimentManager):
     left as they are.
 
     - a ``preset`` key (rorl and dasp) is replaced by the authors' settings of that dataset
-      (:func:`sb3_dasp.presets.apply_preset`); keys given beside it win;
+      (:func:`sb3_dasp.presets.apply_preset`); keys given beside it win, and ``config.yml`` records every value
+      beside the preset's name;
     - a single environment: ``n_envs`` would divide the zoo's ``eval_freq`` and ``save_freq``, which count
       gradient steps here;
     - the online-only keys of :data:`ONLINE_ONLY_KEYS` are dropped with a warning;
@@ -192,6 +194,18 @@ class OfflineExperimentManager(ExperimentManager):
                 f"--save-replay-buffer: {ALGORITHMS[self.algo].__name__} trains on its dataset, which the saved zip "
                 "names (dataset_id), and keeps no replay buffer: drop the flag"
             )
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """rl-zoo3's configuration, with a ``preset`` also expanded in the copy saved as ``config.yml``, so that it
+        records every value the run trained with (and the preset's name).
+
+        :return: the hyperparameters, and those to save
+        """
+        hyperparams, saved = super().read_hyperparameters()
+        if self.algo in PRESET_ALGOS and "preset" in hyperparams:
+            expanded = {**apply_preset(hyperparams, self.algo), "preset": hyperparams["preset"]}
+            saved = OrderedDict(sorted(expanded.items()))
+        return hyperparams, saved
 
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]

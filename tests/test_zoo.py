@@ -20,7 +20,7 @@ from optuna.trial import TrialState
 
 from sb3_dasp import ALGORITHMS, DASP
 from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
-from sb3_dasp.presets import apply_preset
+from sb3_dasp.presets import apply_preset, preset
 from sb3_dasp.zoo import HYPERPARAMS_DIR, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
 from tests.helpers import HOPPER_REFS, collect
 
@@ -123,6 +123,11 @@ def test_train(trained: tuple[str, Path]) -> None:
     assert type(model) is ALGORITHMS[algo] and model.num_timesteps == STEPS and model.n_critics == 2
     if algo in PRESET_ALGOS:  # the preset's values, but where -params overrode them
         assert model.q_ood_uncertainty_reg == 2.0 and model.num_samples == 2
+        # config.yml records every value trained with, beside the preset's name
+        assert config["preset"] == "hopper-medium" and config["q_ood_uncertainty_reg"] == 2.0
+        assert (
+            config["num_samples"] == 2 and config["policy_smooth_eps"] == preset("hopper-medium")["policy_smooth_eps"]
+        )
     if algo == "dasp":
         assert model.policy.dasp_model.is_trained
 
