@@ -340,6 +340,11 @@ BAD = {
         (dict(dasp_tau="median"), "dasp_tau='median'"),
         (dict(dasp_tau=float("nan")), "dasp_tau=nan"),
         (dict(dasp_pretrain_steps=-5), "dasp_pretrain_steps=-5"),
+        (dict(dasp_critic_lambda=1.0, q_smooth_reg=0.0), "dasp_critic_lambda=1.0 weighs the DASP critic term inside"),
+        (
+            dict(dasp_pretrain_steps=0),
+            "dasp_pretrain_steps=0 with dasp_finetune=None: the paper DASP model would never",
+        ),
         (dict(policy_kwargs=dict(dasp_hidden_dim=0)), "dasp_hidden_dim=0 must be an integer >= 1"),
         (dict(policy_kwargs=dict(dasp_z_dim=0)), "dasp_z_dim=0 must be an integer >= 1"),
         (dict(policy_kwargs=dict(dasp_learning_rate=0.0)), "dasp_learning_rate=0.0 must be a number > 0"),

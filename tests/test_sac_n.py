@@ -213,6 +213,20 @@ def test_spaces_must_match(hopper_dataset):
         SACN("MlpPolicy", gym.make("Pendulum-v1"), dataset=hopper_dataset)
 
 
+def test_the_env_must_be_the_datasets_by_id(hopper_dataset, tmp_path):
+    """Walker2d and HalfCheetah share their spaces: the ids tell their data apart."""
+    cheetah = collect("HalfCheetah-v5", "test/halfcheetah/random-v0", n_steps=40)
+    match = "The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5' dataset 'test/halfcheetah/random-v0' was"
+    with pytest.raises(ValueError, match=match):
+        SACN("MlpPolicy", "Walker2d-v5", dataset=cheetah, **SMALL)
+    with pytest.warns(UserWarning, match="'Hopper-v4' is another version of 'Hopper-v5'"):
+        SACN("MlpPolicy", "Hopper-v4", dataset=hopper_dataset, **SMALL)
+    model = SACN("MlpPolicy", "Walker2d-v5", **SMALL)  # no dataset yet: set_dataset checks it
+    with pytest.raises(ValueError, match="The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5'"):
+        model.set_dataset(cheetah)
+    assert model.replay_buffer is None
+
+
 @pytest.mark.parametrize("out_features", [1, 4])  # the broadcast product and the matmul input gradient
 def test_float32_head_matches_autograd(out_features):
     th.manual_seed(0)

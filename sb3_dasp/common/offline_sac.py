@@ -32,7 +32,13 @@ from sb3_dasp.common.saving import read_saved_data, saved_zip_path
 from sb3_dasp.common.settings import BUILT_SETTINGS, check_load_settings, unknown_settings_message
 from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_ent_coef, check_number
-from sb3_dasp.datasets.loading import check_env_matches, check_spaces, recover_env, resolve_dataset
+from sb3_dasp.datasets.loading import (
+    check_env_id_matches,
+    check_env_matches,
+    check_spaces,
+    recover_env,
+    resolve_dataset,
+)
 
 SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 
@@ -177,6 +183,7 @@ class OfflineSAC(SAC):
         self._random_states: dict[str, Any] | None = None
         if self._dataset is not None:
             check_env_matches(self._dataset, self.observation_space, self.action_space)
+            check_env_id_matches(self._dataset, self._env_id())
         if _init_setup_model:
             self._setup_model()
 
@@ -201,6 +208,13 @@ class OfflineSAC(SAC):
                 f"{name} never steps its env, so VecNormalize statistics would never be updated: pass the env "
                 "without VecNormalize and use normalize_observations=True (the dataset's statistics)"
             )
+
+    def _env_id(self) -> str | None:
+        """The id of the model's env (None without an env, or for an env made without an id)."""
+        if self.env is None:
+            return None
+        spec = self.env.get_attr("spec", [0])[0]
+        return None if spec is None else spec.id
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """Set the env (the spaces are checked against the model's, as in SB3); one env, without VecNormalize.
@@ -290,6 +304,7 @@ class OfflineSAC(SAC):
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved)
         check_env_matches(resolved, self.observation_space, self.action_space)
+        check_env_id_matches(resolved, self._env_id())
         self._fill_buffer(resolved)
         if self.env is None:
             env = recover_env(resolved)

@@ -18,6 +18,7 @@ from sb3_dasp.dasp.authors_model import AuthorsLossTerms
 from sb3_dasp.dasp.density import DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
 from sb3_dasp.presets import AUTHORS_DASP_LAMBDA
+from sb3_dasp.rorl.rorl import DEFAULTS as RORL_DEFAULTS
 from sb3_dasp.rorl.rorl import RORL
 from sb3_dasp.sac_n.sac_n import LossTerms, TrainBatch
 
@@ -122,6 +123,23 @@ class DASP(RORL):
                 raise ValueError(
                     f"dasp_tau={dasp_tau!r} is the score threshold of the paper's DASP model: the authors' model "
                     "has none (leave dasp_tau at 'auto')"
+                )
+        q_smooth_reg = kwargs.get("q_smooth_reg", RORL_DEFAULTS["q_smooth_reg"])
+        if dasp_critic_lambda > 0 and q_smooth_reg == 0:
+            raise ValueError(
+                f"dasp_critic_lambda={dasp_critic_lambda} weighs the DASP critic term inside Q smoothing, which "
+                "q_smooth_reg=0 turns off: pass dasp_critic_lambda=0 too, or a q_smooth_reg > 0"
+            )
+        kind = (kwargs.get("policy_kwargs") or {}).get("dasp_model", "paper")
+        if kind in DASP_SCHEDULES and (dasp_alpha > 0 or dasp_critic_lambda > 0):  # an unknown kind: the policy's error
+            schedule = DASP_SCHEDULES[kind]
+            pretrain = schedule.pretrain_steps if dasp_pretrain_steps is None else dasp_pretrain_steps
+            finetune = schedule.finetune if dasp_finetune is None else dasp_finetune
+            if pretrain == 0 and not finetune:
+                raise ValueError(
+                    f"dasp_pretrain_steps=0 with dasp_finetune={dasp_finetune!r}: the {kind} DASP model would never "
+                    "be trained, and its terms would score with random weights; pretrain it (dasp_pretrain_steps > "
+                    "0), finetune it (dasp_finetune=True), or turn the terms off (dasp_alpha=0, dasp_critic_lambda=0)"
                 )
         self.dasp_alpha, self.dasp_critic_lambda = dasp_alpha, dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import pathlib
 import socket
+import warnings
 from urllib.parse import urlparse
 
 import gymnasium as gym
@@ -12,6 +13,7 @@ import h5py
 import minari
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import parse_env_id
 from minari import MinariDataset
 from minari.dataset.minari_dataset import parse_dataset_id
 from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage
@@ -299,6 +301,31 @@ def check_env_matches(dataset: MinariDataset, observation_space: spaces.Space, a
                 f"The env's {name} space {ours} does not match the {name} space {theirs} of dataset {dataset.id!r}: "
                 "pass the environment the dataset was collected in (or env=None to recover it from the dataset)."
             )
+
+
+def check_env_id_matches(dataset: MinariDataset, env_id: str | None) -> None:
+    """Check that an environment is the one a dataset was collected in, by id: two environments can share spaces
+    (Walker2d and HalfCheetah), and a policy trained on one robot's data would be evaluated on another. Another
+    version of the same environment (Hopper-v4 for Hopper-v5 data) is only warned about.
+
+    :param dataset: the dataset
+    :param env_id: the environment's id (None, or a dataset without an environment spec: nothing to compare)
+    :raises ValueError: naming both ids when the environments differ
+    """
+    spec = dataset.env_spec
+    if env_id is None or spec is None or spec.id == env_id:
+        return
+    ours, theirs = parse_env_id(env_id), parse_env_id(spec.id)
+    if ours[:2] != theirs[:2]:
+        raise ValueError(
+            f"The env {env_id!r} is not the environment {spec.id!r} dataset {dataset.id!r} was collected in: pass "
+            f"env={spec.id!r} (or env=None to recover it from the dataset), or a dataset of {env_id!r}."
+        )
+    warnings.warn(
+        f"The env {env_id!r} is another version of {spec.id!r}, the environment dataset {dataset.id!r} was collected "
+        "in: its dynamics or rewards may differ",
+        stacklevel=3,
+    )
 
 
 def recover_env(dataset: MinariDataset) -> gym.Env | None:
