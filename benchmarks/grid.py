@@ -295,6 +295,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
             verbose=0,
             eval_seed=eval_seed,
             callback_after_eval=clock,
+            overwrite=True,  # the grid keeps its cells' folders: a new cell's holds no model, a stopped one continues
         )
         if resumed_from:
             callback.load_evaluations(str(folder / "evaluations.npz"), until=resumed_from)

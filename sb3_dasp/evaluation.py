@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.validation import check_number
 from sb3_dasp.datasets import resolve_dataset
+from sb3_dasp.datasets.references import check_reference_scores
 
 DatasetLike: TypeAlias = str | MinariDataset | None
 
@@ -56,8 +57,7 @@ def reference_scores(
             )
     if ref_min_score is None or ref_max_score is None:
         return None
-    if ref_max_score == ref_min_score:
-        raise ValueError(f"ref_max_score and ref_min_score must differ, both are {ref_min_score}.")
+    check_reference_scores(ref_min_score, ref_max_score)
     return float(ref_min_score), float(ref_max_score)
 
 
@@ -172,6 +172,9 @@ class NormalizedEvalCallback(EvalCallback):
         evaluation, so that an evaluation's episodes depend on its step only: a run stopped and continued
         (:meth:`load_evaluations`) evaluates as the same run left alone. None: the env's streams go on from one
         evaluation to the next, as with ``EvalCallback``.
+    :param overwrite: Replace the ``evaluations.npz``, ``best_model.zip`` and ``last_model.zip`` of an earlier run
+        found in ``log_path`` or ``best_model_save_path`` (without it they are refused when training starts, unless
+        :meth:`load_evaluations` took them up to continue that run).
     """
 
     def __init__(
@@ -191,7 +194,10 @@ class NormalizedEvalCallback(EvalCallback):
         verbose: int = 1,
         warn: bool = True,
         eval_seed: int | None = None,
+        overwrite: bool = False,
     ):
+        check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
+        check_number("eval_freq", eval_freq, 1, integer=True)
         super().__init__(
             eval_env,
             callback_on_new_best=callback_on_new_best,
@@ -209,6 +215,26 @@ class NormalizedEvalCallback(EvalCallback):
         self.eval_seed = eval_seed
         self.evaluations_normalized: list[list[float]] = []
         self.last_normalized_score = -np.inf
+        self.overwrite = overwrite
+        self._continues = False  # set by load_evaluations: the folders hold the run this one continues
+
+    def _earlier_files(self) -> list[str]:
+        """The files of an earlier run this callback would replace."""
+        files = []
+        if self.log_path is not None:
+            files.append(self.log_path if self.log_path.endswith(".npz") else f"{self.log_path}.npz")
+        if self.best_model_save_path is not None:
+            files += [os.path.join(self.best_model_save_path, name) for name in ("best_model.zip", "last_model.zip")]
+        return [file for file in files if os.path.exists(file)]
+
+    def _init_callback(self) -> None:
+        earlier = [] if self.overwrite or self._continues else self._earlier_files()
+        if earlier:
+            raise FileExistsError(
+                f"{', '.join(earlier)} hold an earlier run's evaluations or models: give this run other folders, "
+                "pass overwrite=True to replace them, or call load_evaluations() to continue that run"
+            )
+        super()._init_callback()
 
     def load_evaluations(self, path: str, until: int) -> None:
         """Take up the evaluations a stopped run wrote, so that ``evaluations.npz`` and the best model go on where
@@ -238,6 +264,7 @@ class NormalizedEvalCallback(EvalCallback):
             self.last_mean_reward = float(np.mean(self.evaluations_results[-1]))
         if self.evaluations_normalized:
             self.last_normalized_score = float(np.mean(self.evaluations_normalized[-1]))
+        self._continues = True
 
     def _on_step(self) -> bool:
         # EvalCallback records and dumps the logger inside its _on_step, so the normalised score must be recorded

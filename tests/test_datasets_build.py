@@ -313,6 +313,10 @@ def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture, datasets_
         (["collect", "NoSuchEnv-v0", "--dataset-id", "local/x/y-v0", "--size", "10"], "NoSuchEnv-v0"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--policy", "nofile.zip"], "nofile.zip"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--ref-min-score", "1"], "give both"),
+        (
+            ["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--ref-min-score", "1", "--ref-max-score", "0"],
+            "must be below the expert's",
+        ),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y"], "'local/x/y' has no version: use the form"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/.y-v0"], "is malformed: use the form"),
         (["collect", "Pendulum-v1", "--dataset-id", "local/x/y-v0", "--chunk-steps", "0"], "chunk_steps=0"),

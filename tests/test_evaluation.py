@@ -82,7 +82,10 @@ def test_missing_reference_scores_error_names_dataset_and_fix(datasets):
     [
         ({"ref_min_score": 0.0}, "ref_min_score=0.0 and ref_max_score=None: give both, or neither"),
         ({"ref_max_score": 1.0}, "ref_min_score=None and ref_max_score=1.0: give both, or neither"),
-        ({"ref_min_score": 1.0, "ref_max_score": 1.0}, "must differ"),
+        ({"ref_min_score": 1.0, "ref_max_score": 1.0}, "the random policy's return .* must be below the expert's"),
+        ({"ref_min_score": 3234.3, "ref_max_score": -20.27}, "ref_min_score=3234.3 and ref_max_score=-20.27: the"),
+        ({"ref_min_score": float("nan"), "ref_max_score": 1.0}, "must be finite numbers"),
+        ({"ref_min_score": "low", "ref_max_score": 1.0}, "must be finite numbers"),
     ],
 )
 def test_bad_reference_scores(kwargs, match):
@@ -285,3 +288,23 @@ class _Recorder(evaluation.BaseCallback):
     def _on_step(self) -> bool:
         self.calls.append(self.n_calls)
         return True
+
+
+def test_callback_refuses_an_earlier_runs_files_and_bad_counts(datasets, tmp_path):
+    def callback(**kwargs) -> NormalizedEvalCallback:
+        folders = dict(log_path=str(tmp_path / "run"), best_model_save_path=str(tmp_path / "run"))
+        return NormalizedEvalCallback(
+            Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, verbose=0, **folders, **kwargs
+        )
+
+    tiny_sac().learn(2, callback=callback())
+    assert sorted(os.listdir(tmp_path / "run")) == ["best_model.zip", "evaluations.npz", "last_model.zip"]
+    with pytest.raises(FileExistsError, match=r"evaluations.npz, .*best_model.zip, .*last_model.zip hold an earlier"):
+        tiny_sac().learn(2, callback=callback())
+    tiny_sac().learn(2, callback=callback(overwrite=True))
+    continued = callback()
+    continued.load_evaluations(str(tmp_path / "run" / "evaluations.npz"), until=2)
+    tiny_sac().learn(2, callback=continued)  # takes the earlier run up: allowed
+    for kwargs, match in ((dict(n_eval_episodes=0), "n_eval_episodes=0"), (dict(eval_freq=0), "eval_freq=0")):
+        with pytest.raises(ValueError, match=match):
+            NormalizedEvalCallback(pendulum(), **kwargs)

@@ -6,6 +6,8 @@ dataset's metadata through :func:`env_reference_scores`, and the evaluation read
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 
 #: D4RL's reference returns (random, expert) per environment name, used when none are given.
@@ -30,6 +32,25 @@ def check_env_id(env_id: str) -> None:
         )
 
 
+def check_reference_scores(ref_min_score: float, ref_max_score: float) -> None:
+    """Refuse reference returns that cannot normalise a score: not finite numbers, or a random-policy return at
+    or above the expert's.
+
+    :param ref_min_score: return of a random policy (score 0)
+    :param ref_max_score: return of an expert policy (score 100)
+    :raises ValueError: naming both
+    """
+    both = f"ref_min_score={ref_min_score!r} and ref_max_score={ref_max_score!r}"
+    try:
+        finite = math.isfinite(ref_min_score) and math.isfinite(ref_max_score)
+    except TypeError:
+        finite = False
+    if not finite:
+        raise ValueError(f"{both} must be finite numbers: the random and the expert policy's returns")
+    if ref_min_score >= ref_max_score:
+        raise ValueError(f"{both}: the random policy's return (score 0) must be below the expert's (score 100)")
+
+
 def env_reference_scores(
     env_id: str = "Hopper-v5", ref_min_score: float | None = None, ref_max_score: float | None = None
 ) -> tuple[float | None, float | None, str]:
@@ -48,6 +69,7 @@ def env_reference_scores(
             "(neither uses D4RL's references for Hopper, HalfCheetah, Walker2d and Ant)."
         )
     if ref_min_score is not None and ref_max_score is not None:
+        check_reference_scores(ref_min_score, ref_max_score)
         return float(ref_min_score), float(ref_max_score), "given"
     # the name without namespace and version: "Hopper" for "Hopper-v5"
     name = gym.envs.registration.parse_env_id(env_id)[1]
