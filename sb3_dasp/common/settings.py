@@ -114,6 +114,6 @@ def check_load_settings(cls: type, base: type, settings: dict[str, Any], changed
     policy = settings.get("policy_class", "MlpPolicy")
     fresh = cls(policy, **values, _init_setup_model=False)  # runs the constructor's checks
     known = arguments | vars(fresh).keys()
-    unknown = [key for key in changed if key not in known]
+    unknown = [key for key in changed if key not in known and key not in ONLINE_ONLY_KEYS]
     if unknown:
         raise TypeError(unknown_settings_message(cls, base, unknown, f"{cls.__name__}.load()"))

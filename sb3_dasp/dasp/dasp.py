@@ -83,7 +83,7 @@ class DASP(RORL):
         needs ``q_smooth_reg > 0``)
     :param dasp_tau: threshold of the paper's model's score clip f_tau, in nats per state dimension; ``"auto"``
         uses the median DASP loss of the pretrained model on the dataset's transitions (with predicted next
-        states). The authors' model has no threshold and ignores it
+        states). The authors' model has no threshold and refuses a number (leave it at ``"auto"``)
     :param dasp_pretrain_steps: gradient steps of DASP model pretraining, run once at the start of the first
         ``learn()`` (skipped when the model is already trained); None: the model's default (100,000 for the
         paper's, 0 for the authors')

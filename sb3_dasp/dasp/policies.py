@@ -58,7 +58,8 @@ class DASPPolicy(OfflineSACPolicy):
         :class:`~sb3_dasp.common.policies.OfflineSACPolicy`)
     :param weight_init: how actor and critics are initialised (see
         :class:`~sb3_dasp.common.policies.OfflineSACPolicy`); the DASP model keeps its own initialisation
-    :param dasp_model: which DASP model, ``"paper"`` or ``"authors"`` (see the module's two model classes)
+    :param dasp_model: which DASP model, ``"paper"`` (:class:`~sb3_dasp.dasp.density.DASPModel`) or ``"authors"``
+        (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`)
     :param dasp_hidden_dim: width of the DASP model's hidden layers (None: 256 for the paper's model, 750 for the
         authors')
     :param dasp_z_dim: size of the DASP model's latent code (None: twice the action size)

@@ -2,7 +2,7 @@
 # The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
 # settings, every constructor argument explicit); the other constructor arguments take their defaults.
 # Pick another dataset's settings with:
-#   -params preset:"'hopper-medium-replay'" dataset:"'local/hopper/medium-replay-v0'"
+#   -params preset:"'walker2d-medium-oos'"
 # Offline: n_timesteps counts gradient steps (3000 epochs x 1000 in the authors' runs).
 # Training is on the medium datasets; the perturbation only enters at evaluation (sb3_dasp.oos).
 Hopper-v5:
