@@ -171,6 +171,28 @@ def init_critic_like_authors(critic: VectorizedCritic) -> None:
     critic.out.bias.uniform_(-AUTHORS_CRITIC_OUT_W, AUTHORS_CRITIC_OUT_W)
 
 
+def _check_net_arch(net_arch: Any) -> None:
+    """Refuse a ``net_arch`` that is not a list of positive layer widths, or a dict of such lists under ``pi`` and
+    ``qf`` (SB3's forms); None is the default.
+
+    :param net_arch: the argument
+    """
+    if net_arch is None:
+        return
+    lists = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
+    keys_ok = not isinstance(net_arch, dict) or set(net_arch) <= {"pi", "qf"}
+    widths_ok = all(
+        isinstance(widths, list | tuple)
+        and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths)
+        for widths in lists
+    )
+    if not (keys_ok and widths_ok):
+        raise ValueError(
+            f"net_arch={net_arch!r} must be a list of positive layer widths, e.g. [256, 256], or a dict of such lists "
+            "for the actor and the critics, e.g. dict(pi=[64, 64], qf=[400, 300])"
+        )
+
+
 class OfflineSACPolicy(SACPolicy):
     """
     Policy of the offline SAC algorithms: SB3's SAC actor and a vectorised ensemble of ``n_critics`` Q-networks
@@ -241,6 +263,18 @@ class OfflineSACPolicy(SACPolicy):
             )
         if weight_init not in WEIGHT_INITS:
             raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
+        _check_net_arch(net_arch)
+        for name, value, base, kind in (
+            ("activation_fn", activation_fn, nn.Module, "torch.nn.Module class, e.g. torch.nn.Tanh"),
+            (
+                "optimizer_class",
+                optimizer_class,
+                th.optim.Optimizer,
+                "torch.optim.Optimizer class, e.g. torch.optim.AdamW",
+            ),
+        ):
+            if not (isinstance(value, type) and issubclass(value, base)):
+                raise ValueError(f"{name}={value!r} must be a {kind}")
         self.weight_init = weight_init
         try:
             low, high = (float(bound) for bound in log_std_bounds)
