@@ -132,8 +132,8 @@ class OOSWrapper(gym.Wrapper):
             self.torso_id = model.body("torso").id
             direction = np.asarray(push_direction, dtype=np.float64)
             norm = np.linalg.norm(direction)
-            if direction.shape != (3,) or norm == 0:
-                raise ValueError(f"push_direction must be a non-zero 3D vector, got {push_direction}.")
+            if direction.shape != (3,) or not np.isfinite(direction).all() or norm == 0:
+                raise ValueError(f"push_direction must be a finite, non-zero 3D vector, got {push_direction}.")
             weight = model.body_subtreemass[self.torso_id] * np.linalg.norm(model.opt.gravity)
             #: The force applied to the torso during the push, in Newtons (world frame).
             self.push_force = PUSH_WEIGHT_MULTIPLES[level] * weight * direction / norm
@@ -213,8 +213,13 @@ def make_oos_env(
     :param push_direction: Direction of the force of ``"push"`` in the world frame (normalised).
     :return: ``TimeLimit(OOSWrapper(env))`` (no TimeLimit when the env registers no ``max_episode_steps``).
     """
-    env = OOSWrapper(gym.make(env_id, max_episode_steps=-1), level, mode, start_step, push_steps, push_direction)
     max_episode_steps = gym.spec(env_id).max_episode_steps
+    if max_episode_steps is not None and start_step >= max_episode_steps:
+        raise ValueError(
+            f"start_step={start_step} is not below {env_id}'s episode limit of {max_episode_steps} steps: no episode "
+            f"would be perturbed; pass a start_step below {max_episode_steps} (the protocol's is {DEFAULT_START_STEP})"
+        )
+    env = OOSWrapper(gym.make(env_id, max_episode_steps=-1), level, mode, start_step, push_steps, push_direction)
     return TimeLimit(env, max_episode_steps) if max_episode_steps is not None else env
 
 

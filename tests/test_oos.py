@@ -261,7 +261,9 @@ class UncalledModel:
         ("Hopper-v5", dict(n_eval_episodes=0), "n_eval_episodes=0 must be an integer >= 1"),
         ("Hopper-v5", dict(start_step=0), "start_step=0 must be an integer >= 1"),
         ("Hopper-v5", dict(push_steps=0), "push_steps=0 must be an integer >= 1"),
-        (COUNTING_ID, dict(modes=("freeze", "push")), "needs a MuJoCo body named 'torso'"),
+        ("Hopper-v5", dict(start_step=1000), "start_step=1000 is not below Hopper-v5's episode limit of 1000 steps"),
+        ("Hopper-v5", dict(push_direction=(np.nan, 0, 0)), "push_direction must be a finite, non-zero 3D vector"),
+        (COUNTING_ID, dict(modes=("freeze", "push"), start_step=3), "needs a MuJoCo body named 'torso'"),
     ],
 )
 def test_evaluate_oos_refuses_bad_arguments_before_any_episode(env_id, kwargs, match):
