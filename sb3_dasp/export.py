@@ -467,6 +467,10 @@ def export_policy(
         raise ValueError(
             f"out={str(out)!r} has the suffix of {other}, not of {format}: name it {out.stem}{FORMATS[format]}"
         )
+    if out.is_dir():
+        raise ValueError(
+            f"out={str(out)!r} is a folder: name the file to write, e.g. {str(out / ('actor' + FORMATS[format]))!r}"
+        )
     outputs = (out, metadata_path(out))
     _refuse_existing(outputs, force)
     source = None

@@ -333,6 +333,11 @@ def test_bad_inputs(argv: list[str], message: str, capsys: pytest.CaptureFixture
     assert not (datasets_path / "local" / "x").exists()
 
 
+def test_an_empty_policy_list_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"policy=\[\] names no policy"):
+        collect("Pendulum-v1", "local/pendulum/none-v0", [], size=10)
+
+
 def test_policy_spaces_must_fit(behavior: Path) -> None:
     with pytest.raises(ValueError, match="use a policy trained on Hopper-v5"):
         collect("Hopper-v5", "local/hopper/bad-v0", behavior / "pendulum-v1-200.zip", size=10)
@@ -379,4 +384,6 @@ def test_hopper_recipe_checks_its_levels_and_checkpoints_before_writing(tmp_path
         hopper_recipe(folder, random_ratios=[0.7, 0.701], **kwargs)
     with pytest.raises(ValueError, match="hopper-v5-400000.zip"):
         hopper_recipe(folder, random_ratios=[0.7], **kwargs)
+    with pytest.raises(ValueError, match=r"replay_steps=\(\) and no hopper-v5-125000-replay_buffer.pkl"):
+        hopper_recipe(folder, random_ratios=[0.7], replay_steps=(), **kwargs)
     assert not (datasets_path / "check").exists()  # nothing was written

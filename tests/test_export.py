@@ -320,6 +320,9 @@ def test_a_zip_path_is_read_as_sb3_reads_it_and_the_suffix_must_fit_the_format(t
         export_policy(zip_path, tmp_path / "actor.onnx", format="torchscript")
     assert main([str(zip_path), "--format", "torchscript", "--out", str(tmp_path / "actor.onnx")]) == 1
     assert "has the suffix of onnx" in capsys.readouterr().err and not (tmp_path / "actor.onnx").exists()
+    (tmp_path / "out").mkdir()
+    assert main([str(zip_path), "--format", "torchscript", "--out", str(tmp_path / "out"), "--force"]) == 1
+    assert "is a folder: name the file to write, e.g." in capsys.readouterr().err
 
 
 def test_a_damaged_policy_file_is_an_export_error(train, tmp_path):

@@ -70,6 +70,10 @@ def hopper_recipe(
         raise FileNotFoundError(
             f"Missing behaviour checkpoints {missing}: give --behavior-dir of a train-behavior run."
         )
+    if not replay_steps and not buffer.exists():
+        raise ValueError(
+            f"replay_steps=() and no {buffer.name} in {folder}: give the checkpoints to roll out for medium-replay"
+        )
     bad_ratios = [ratio for ratio in random_ratios if not 0.0 <= ratio <= 1.0]
     bad_fractions = [fraction for fraction in subset_fractions if not 0.0 < fraction <= 1.0]
     if bad_ratios or bad_fractions or size < len(replay_steps):

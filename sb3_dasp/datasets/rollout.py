@@ -147,6 +147,8 @@ def collect(
     check_env_id(env_id)
     check_new_dataset_id(dataset_id, force)
     policies = [policy] if isinstance(policy, str | Path) else list(policy)
+    if not policies:
+        raise ValueError("policy=[] names no policy: give 'random', a shipped level ('medium') or SB3 SAC / actor zips")
     if size < len(policies) or n_envs < 1:
         raise ValueError(
             f"size={size} and n_envs={n_envs}: need at least one transition per policy "
