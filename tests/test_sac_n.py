@@ -243,3 +243,13 @@ def test_float32_head_matches_autograd(out_features):
     th.testing.assert_close(grads[0].float(), ref_grads[0], atol=1e-2, rtol=1e-2)
     for grad, ref_grad in zip(grads[1:], ref_grads[1:], strict=True):
         th.testing.assert_close(grad, ref_grad)
+
+
+def test_a_cuda_device_without_a_gpu_is_refused(hopper_dataset, tmp_path, monkeypatch):
+    SACN("MlpPolicy", dataset=hopper_dataset, **SMALL).save(tmp_path / "model")
+    monkeypatch.setattr(th.cuda, "is_available", lambda: False)
+    with pytest.raises(ValueError, match="device='cuda': no CUDA GPU is available here; pass device='auto'"):
+        SACN("MlpPolicy", dataset=hopper_dataset, device="cuda", **SMALL)
+    with pytest.raises(ValueError, match="device='cuda:1': no CUDA GPU"):
+        SACN.load(tmp_path / "model", device="cuda:1")
+    assert SACN.load(tmp_path / "model", device="auto").device.type == "cpu"

@@ -46,6 +46,19 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 FINITE_CHECK_INTERVAL = 1000
 
 
+def check_device(device: th.device | str) -> None:
+    """Refuse a CUDA device on a machine without one, which SB3 would replace by the CPU without a word.
+
+    :param device: the device asked for (``"auto"``: the GPU when there is one)
+    :raises ValueError: naming the device and the choices
+    """
+    if device != "auto" and th.device(device).type == "cuda" and not th.cuda.is_available():
+        raise ValueError(
+            f"device={str(device)!r}: no CUDA GPU is available here; pass device='auto' (the GPU when there is one) "
+            "or 'cpu'"
+        )
+
+
 class NonFiniteTrainingError(ValueError):
     """Training produced a NaN or infinite loss or statistic: a hyperparameter or the data's scale does not suit
     the run. A ``ValueError``, as the one SB3's SAC raises when its actor's outputs turn NaN, so that rl-zoo3's
@@ -130,6 +143,7 @@ class OfflineSAC(SAC):
             check_number("target_entropy", target_entropy)
         check_number("n_critics", n_critics, 1, integer=True)
         check_precision(precision)
+        check_device(device)
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("n_critics", n_critics) != n_critics:
             raise ValueError(
@@ -340,6 +354,7 @@ class OfflineSAC(SAC):
             :data:`~sb3_dasp.common.settings.BUILT_SETTINGS`, which the saved networks fix)
         :return: the model
         """
+        check_device(device)
         saved = cls._check_zip(path)
         for name in BUILT_SETTINGS:
             if saved is not None and name in kwargs and name in saved and kwargs[name] != saved[name]:
