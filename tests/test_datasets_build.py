@@ -11,9 +11,10 @@ import minari
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import SAC
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
+from sb3_dasp import SACN
 from sb3_dasp.datasets import (
     D4RL_REF_SCORES,
     collect,
@@ -331,6 +332,19 @@ def test_bad_inputs(argv: list[str], message: str, capsys: pytest.CaptureFixture
         main(argv)
     assert error.value.code == 2 and message in capsys.readouterr().err
     assert not (datasets_path / "local" / "x").exists()
+
+
+def test_export_policy_takes_sb3_sac_zips_only(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=64).save(tmp_path / "ppo")
+    SACN("MlpPolicy", "Pendulum-v1", n_critics=2).save(tmp_path / "sacn")
+    for name, message in (
+        ("ppo", "holds a policy of stable_baselines3.common.policies, not SB3 SAC's"),
+        ("sacn", "is a SACN model of sb3_dasp: pass the zip itself to collect --policy"),
+        ("absent", "No model file"),
+    ):
+        with pytest.raises(SystemExit) as refused:
+            main(["export-policy", str(tmp_path / f"{name}.zip"), "--out", str(tmp_path / f"{name}-actor.zip")])
+        assert refused.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_an_empty_policy_list_is_refused() -> None:

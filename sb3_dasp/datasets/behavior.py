@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac.policies import Actor
 
 from sb3_dasp.common.atomic import atomic_save
+from sb3_dasp.common.saving import read_saved_data
 from sb3_dasp.datasets.references import check_env_id
 
 #: Folder of the behaviour policies shipped with the package (``<prefix>-<level>-policy.zip``).
@@ -178,6 +179,16 @@ def export_policy(checkpoint: str | Path, out_path: str | Path, force: bool = Fa
     out = Path(out_path)
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists: pass --force to replace it, or another --out.")
+    data = read_saved_data(checkpoint)  # refuses what is no SB3 zip, naming it
+    if "algorithm" in data:
+        raise ValueError(
+            f"{checkpoint} is a {data['algorithm']} model of sb3_dasp: pass the zip itself to collect --policy, or "
+            "export its actor for deployment with python -m sb3_dasp.export"
+        )
+    policy_class = data.get("policy_class")
+    module = policy_class.get("__module__", "") if isinstance(policy_class, dict) else ""
+    if not module.startswith("stable_baselines3.sac"):
+        raise ValueError(f"{checkpoint} holds a policy of {module or 'no known module'}, not SB3 SAC's: give a SAC zip")
     # SB3 annotates BaseModel.save(path: str), but th.save, which it calls, takes the file object as well
     atomic_save(out, SAC.load(checkpoint, device="cpu").actor.save)  # type: ignore[arg-type]
     return out
