@@ -318,6 +318,8 @@ BAD_COMMON = [
     (dict(n_critics=0), "n_critics=0"),
     (dict(n_critics=3, policy_kwargs=dict(n_critics=4)), "n_critics=3 disagrees"),
     (dict(precision="fp8"), "precision='fp8'"),
+    (dict(normalize_observations="false"), "normalize_observations='false' must be True or False"),
+    (dict(seed=-1), "seed=-1 must be an integer in [0, 4294967295]"),
     (dict(target_entropy=float("nan")), "target_entropy=nan"),
     (dict(policy_kwargs=dict(use_sde=True)), "policy_kwargs['use_sde']=True: gSDE is exploration noise"),
     (dict(batch_size=100_000), "batch_size=100000 is larger than dataset"),
@@ -345,6 +347,7 @@ BAD = {
         (dict(dasp_tau="median"), "dasp_tau='median'"),
         (dict(dasp_tau=float("nan")), "dasp_tau=nan"),
         (dict(dasp_pretrain_steps=-5), "dasp_pretrain_steps=-5"),
+        (dict(dasp_finetune="no"), "dasp_finetune='no' must be True or False (or None)"),
         (dict(dasp_critic_lambda=1.0, q_smooth_reg=0.0), "dasp_critic_lambda=1.0 weighs the DASP critic term inside"),
         (
             dict(dasp_pretrain_steps=0),
@@ -373,7 +376,7 @@ def test_bad_arguments(algo, hopper_dataset, kwargs, match):
 def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hopper_dataset, tmp_path):
     make(algo, hopper_dataset).save(tmp_path / "model")
     for kwargs, match in BAD[algo]:  # those that load() can change: not the networks' nor the dataset's
-        if not {"policy_kwargs", "n_critics", "batch_size"} & kwargs.keys():
+        if not {"policy_kwargs", "n_critics", "batch_size", "normalize_observations"} & kwargs.keys():
             with pytest.raises(ValueError, match=re.escape(match)):
                 algo.load(tmp_path / "model", **kwargs)
     with open(tmp_path / "model.zip", "rb") as file, pytest.raises(ValueError, match="gamma=2.0"):

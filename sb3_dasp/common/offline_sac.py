@@ -31,7 +31,7 @@ from sb3_dasp.common.precision import check_precision, resolve_precision
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
 from sb3_dasp.common.settings import BUILT_SETTINGS, check_load_settings, unknown_settings_message
 from sb3_dasp.common.torch_utils import random_states, set_random_states
-from sb3_dasp.common.validation import check_ent_coef, check_number
+from sb3_dasp.common.validation import check_bool, check_ent_coef, check_number
 from sb3_dasp.datasets.loading import (
     check_env_id_matches,
     check_env_matches,
@@ -142,6 +142,10 @@ class OfflineSAC(SAC):
         if target_entropy != "auto":
             check_number("target_entropy", target_entropy)
         check_number("n_critics", n_critics, 1, integer=True)
+        check_bool("normalize_observations", normalize_observations)
+        check_bool("download", download)
+        if seed is not None:
+            check_number("seed", seed, 0, 2**32 - 1, integer=True)
         check_precision(precision)
         check_device(device)
         policy_kwargs = dict(policy_kwargs or {})

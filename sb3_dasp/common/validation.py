@@ -34,6 +34,18 @@ def check_number(
         raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
 
 
+def check_bool(name: str, value: Any, allow_none: bool = False) -> None:
+    """Refuse a value that is not True or False (a string such as ``"false"`` would count as true).
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :param allow_none: accept None too (the argument's "use the default" value)
+    :raises ValueError: naming the argument and its value
+    """
+    if not (isinstance(value, bool) or (allow_none and value is None)):
+        raise ValueError(f"{name}={value!r} must be True or False{' (or None)' if allow_none else ''}")
+
+
 def _range(low: float | None, high: float | None, low_open: bool) -> str:
     if low is None and high is None:
         return " (finite)"

@@ -13,7 +13,7 @@ from tqdm.rich import tqdm
 
 from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.authors_model import AuthorsLossTerms
 from sb3_dasp.dasp.density import DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
@@ -110,6 +110,7 @@ class DASP(RORL):
     ):
         check_number("dasp_alpha", dasp_alpha, 0.0)
         check_number("dasp_critic_lambda", dasp_critic_lambda, 0.0)
+        check_bool("dasp_finetune", dasp_finetune, allow_none=True)
         if dasp_pretrain_steps is not None:
             check_number("dasp_pretrain_steps", dasp_pretrain_steps, 0, integer=True)
         if dasp_tau != "auto":
