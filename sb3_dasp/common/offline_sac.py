@@ -27,7 +27,7 @@ from sb3_dasp.common.policies import (
     OfflineActor,
     OfflineSACPolicy,
 )
-from sb3_dasp.common.precision import check_precision, resolve_precision
+from sb3_dasp.common.precision import check_device, check_precision, resolve_precision
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
 from sb3_dasp.common.settings import BUILT_SETTINGS, check_load_settings, unknown_settings_message
 from sb3_dasp.common.torch_utils import random_states, set_random_states
@@ -44,19 +44,6 @@ SelfOfflineSAC = TypeVar("SelfOfflineSAC", bound="OfflineSAC")
 
 #: Gradient steps between two checks for non-finite losses when ``learn()`` writes no logs.
 FINITE_CHECK_INTERVAL = 1000
-
-
-def check_device(device: th.device | str) -> None:
-    """Refuse a CUDA device on a machine without one, which SB3 would replace by the CPU without a word.
-
-    :param device: the device asked for (``"auto"``: the GPU when there is one)
-    :raises ValueError: naming the device and the choices
-    """
-    if device != "auto" and th.device(device).type == "cuda" and not th.cuda.is_available():
-        raise ValueError(
-            f"device={str(device)!r}: no CUDA GPU is available here; pass device='auto' (the GPU when there is one) "
-            "or 'cpu'"
-        )
 
 
 class NonFiniteTrainingError(ValueError):

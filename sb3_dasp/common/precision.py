@@ -1,4 +1,4 @@
-"""Numeric precision: fp32, or bf16 mixed precision where bf16 matmuls are fast."""
+"""Numeric precision (fp32, or bf16 mixed precision where bf16 matmuls are fast) and the device asked for."""
 
 from __future__ import annotations
 
@@ -18,6 +18,19 @@ def cpu_has_amx() -> bool:
             return any("amx_bf16" in line for line in cpuinfo if line.startswith("flags"))
     except OSError:
         return False
+
+
+def check_device(device: th.device | str) -> None:
+    """Refuse a CUDA device on a machine without one, which SB3 would replace by the CPU without a word.
+
+    :param device: the device asked for (``"auto"``: the GPU when there is one)
+    :raises ValueError: naming the device and the choices
+    """
+    if device != "auto" and th.device(device).type == "cuda" and not th.cuda.is_available():
+        raise ValueError(
+            f"device={str(device)!r}: no CUDA GPU is available here; pass device='auto' (the GPU when there is one) "
+            "or 'cpu'"
+        )
 
 
 def check_precision(precision: str) -> None:
