@@ -216,7 +216,7 @@ class NormalizedEvalCallback(EvalCallback):
         self.evaluations_normalized: list[list[float]] = []
         self.last_normalized_score = -np.inf
         self.overwrite = overwrite
-        self._continues = False  # set by load_evaluations: the folders hold the run this one continues
+        self._continues = False  # the folders hold this callback's run (load_evaluations, or a first learn)
 
     def _earlier_files(self) -> list[str]:
         """The files of an earlier run this callback would replace."""
@@ -235,6 +235,7 @@ class NormalizedEvalCallback(EvalCallback):
                 "pass overwrite=True to replace them, or call load_evaluations() to continue that run"
             )
         super()._init_callback()
+        self._continues = True  # the files are this callback's own from now on: another learn() goes on with them
 
     def load_evaluations(self, path: str, until: int) -> None:
         """Take up the evaluations a stopped run wrote, so that ``evaluations.npz`` and the best model go on where

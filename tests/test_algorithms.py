@@ -376,7 +376,11 @@ def test_bad_arguments(algo, hopper_dataset, kwargs, match):
 def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hopper_dataset, tmp_path):
     make(algo, hopper_dataset).save(tmp_path / "model")
     for kwargs, match in BAD[algo]:  # those that load() can change: not the networks' nor the dataset's
-        if not {"policy_kwargs", "n_critics", "batch_size", "normalize_observations"} & kwargs.keys():
+        learn_time = kwargs == dict(dasp_pretrain_steps=0)  # checked when the loaded model learns: see the next test
+        if (
+            not learn_time
+            and not {"policy_kwargs", "n_critics", "batch_size", "normalize_observations"} & kwargs.keys()
+        ):
             with pytest.raises(ValueError, match=re.escape(match)):
                 algo.load(tmp_path / "model", **kwargs)
     with open(tmp_path / "model.zip", "rb") as file, pytest.raises(ValueError, match="gamma=2.0"):
@@ -389,6 +393,24 @@ def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hoppe
     model = algo.load(tmp_path / "model", custom_objects={"learning_rate": 0.0}, seed=3, buffer_size=1)
     assert model.learning_rate == 0.0 and model.seed == 3
     assert algo.load(tmp_path / "model", gamma=0.9, verbose=0, tensorboard_log=None).gamma == 0.9
+
+
+def test_load_judges_the_changes_not_the_saved_model(hopper_dataset, tmp_path):
+    authors = dict(policy_kwargs=dict(net_arch=[32, 32], dasp_model="authors"), dasp_pretrain_steps=0)
+    make(DASP, hopper_dataset, **authors).save(tmp_path / "authors")  # finetuned from the first step
+    assert DASP.load(tmp_path / "authors", seed=0).seed == 0  # what rl-zoo3's enjoy passes
+    trained = make(DASP, hopper_dataset)
+    trained.learn(2)  # pretrains its DASP model first
+    trained.save(tmp_path / "trained")
+    assert DASP.load(tmp_path / "trained", dasp_pretrain_steps=0, dataset=hopper_dataset).learn(2).num_timesteps == 2
+    untrained = make(DASP, hopper_dataset)
+    untrained.save(tmp_path / "untrained")
+    with pytest.raises(ValueError, match="dasp_pretrain_steps=0 with dasp_finetune=None: the paper DASP model would"):
+        DASP.load(tmp_path / "untrained", dasp_pretrain_steps=0, dataset=hopper_dataset).learn(2)
+    older = make(DASP, hopper_dataset)
+    older.q_smooth_reg = 0.0  # a combination refused since the model was saved: not judged again on load
+    older.save(tmp_path / "older")
+    assert DASP.load(tmp_path / "older", seed=1, buffer_size=1).q_smooth_reg == 0.0
 
 
 def test_the_beta_schedule_is_checked_on_load_against_the_saved_start_value(hopper_dataset, tmp_path):

@@ -297,8 +297,11 @@ def test_callback_refuses_an_earlier_runs_files_and_bad_counts(datasets, tmp_pat
             Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, verbose=0, **folders, **kwargs
         )
 
-    tiny_sac().learn(2, callback=callback())
+    model, first = tiny_sac(), callback()
+    model.learn(2, callback=first)
     assert sorted(os.listdir(tmp_path / "run")) == ["best_model.zip", "evaluations.npz", "last_model.zip"]
+    model.learn(2, callback=first, reset_num_timesteps=False)  # the callback's own files: it goes on with them
+    assert np.load(tmp_path / "run" / "evaluations.npz")["timesteps"].tolist() == [2, 4]
     with pytest.raises(FileExistsError, match=r"evaluations.npz, .*best_model.zip, .*last_model.zip hold an earlier"):
         tiny_sac().learn(2, callback=callback())
     tiny_sac().learn(2, callback=callback(overwrite=True))

@@ -354,12 +354,16 @@ class OfflineSAC(SAC):
                     f"networks keep; drop {name} to load it (or train a new model)"
                 )
         replaced = set(custom_objects or {})  # objects put in place of saved ones (rl-zoo3's learning_rate=0.0)
-        if kwargs and saved is not None:  # before SB3 sets them up; its JSON objects (a schedule, ...) are left out
-            stored = {key: value for key, value in saved.items() if not isinstance(value, dict) and key not in replaced}
-            check_load_settings(cls, OfflineSAC, {**stored, **kwargs}, kwargs)
+        if kwargs and saved is not None:  # before SB3 sets them up; its serialised objects (a schedule, ...) left out
+            stored = {
+                key: value
+                for key, value in saved.items()
+                if not (isinstance(value, dict) and ":serialized:" in value) and key not in replaced
+            }
+            check_load_settings(cls, OfflineSAC, stored, kwargs)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if kwargs:  # again on the loaded model, whose objects (the policy's settings, ...) are now loaded
-            loaded = {key: value for key, value in vars(model).items() if key not in replaced or key in kwargs}
+            loaded = {key: value for key, value in vars(model).items() if key not in replaced and key not in kwargs}
             check_load_settings(cls, OfflineSAC, loaded, kwargs)
         if dataset is not None:
             model.set_dataset(dataset, download=download)

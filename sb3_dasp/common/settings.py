@@ -97,23 +97,33 @@ def unknown_settings_message(cls: type, base: type, unknown: Iterable[str], wher
     return f"{where} got {'; '.join(parts)}"
 
 
-def check_load_settings(cls: type, base: type, settings: dict[str, Any], changed: Iterable[str]) -> None:
+def check_load_settings(cls: type, base: type, settings: dict[str, Any], changes: dict[str, Any]) -> None:
     """Refuse what ``load`` was asked to change where the constructor would have refused it: a name the model does
     not have, or a value out of range (checked beside the model's other settings, for the checks that relate two).
-    SAC's online settings are let through, unused, as SB3 does (rl-zoo3 passes ``buffer_size``).
+    SAC's online settings are let through, unused, as SB3 does (rl-zoo3 passes ``buffer_size``). The saved settings
+    are not judged again: when they alone fail a check (one added after the model was saved), the changes' values
+    are left unchecked.
 
     :param cls: the algorithm
     :param base: the lineage's root (``OfflineSAC``)
-    :param settings: the model's settings with the changes (those that are constructor arguments are checked)
-    :param changed: the names given to ``load``
-    :raises ValueError: what the constructor raises for these values
+    :param settings: the model's settings without the changes (those that are constructor arguments are checked)
+    :param changes: the settings given to ``load``
+    :raises ValueError: what the constructor raises for the changed values
     :raises TypeError: naming the unknown names
     """
     arguments = constructor_arguments(cls, base)
-    values = {name: settings[name] for name in arguments - UNCHECKED_ON_LOAD if name in settings}
+    checked = arguments - UNCHECKED_ON_LOAD
     policy = settings.get("policy_class", "MlpPolicy")
-    fresh = cls(policy, **values, _init_setup_model=False)  # runs the constructor's checks
-    known = arguments | vars(fresh).keys()
-    unknown = [key for key in changed if key not in known and key not in ONLINE_ONLY_KEYS]
+
+    def construct(values: dict[str, Any]) -> Any:  # runs the constructor's checks, builds nothing
+        return cls(policy, **{name: values[name] for name in checked if name in values}, _init_setup_model=False)
+
+    fresh = construct({})
+    unknown = [key for key in changes if key not in arguments | vars(fresh).keys() and key not in ONLINE_ONLY_KEYS]
     if unknown:
         raise TypeError(unknown_settings_message(cls, base, unknown, f"{cls.__name__}.load()"))
+    try:
+        construct(settings)
+    except ValueError:
+        return
+    construct({**settings, **changes})

@@ -131,20 +131,23 @@ class DASP(RORL):
                 f"dasp_critic_lambda={dasp_critic_lambda} weighs the DASP critic term inside Q smoothing, which "
                 "q_smooth_reg=0 turns off: pass dasp_critic_lambda=0 too, or a q_smooth_reg > 0"
             )
-        kind = (kwargs.get("policy_kwargs") or {}).get("dasp_model", "paper")
-        if kind in DASP_SCHEDULES and (dasp_alpha > 0 or dasp_critic_lambda > 0):  # an unknown kind: the policy's error
-            schedule = DASP_SCHEDULES[kind]
-            pretrain = schedule.pretrain_steps if dasp_pretrain_steps is None else dasp_pretrain_steps
-            finetune = schedule.finetune if dasp_finetune is None else dasp_finetune
-            if pretrain == 0 and not finetune:
-                raise ValueError(
-                    f"dasp_pretrain_steps=0 with dasp_finetune={dasp_finetune!r}: the {kind} DASP model would never "
-                    "be trained, and its terms would score with random weights; pretrain it (dasp_pretrain_steps > "
-                    "0), finetune it (dasp_finetune=True), or turn the terms off (dasp_alpha=0, dasp_critic_lambda=0)"
-                )
         self.dasp_alpha, self.dasp_critic_lambda = dasp_alpha, dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune
         super().__init__(policy, env, dataset, **kwargs)
+        if kwargs.get("_init_setup_model", True):  # a loaded model is checked when it learns, its DASP model known
+            self._check_dasp_model_trains()
+
+    def _check_dasp_model_trains(self) -> None:
+        """Refuse DASP terms that would score with a model that is not trained and never will be: neither pretrained
+        nor finetuned (a loaded model whose DASP model was trained before may do without both)."""
+        model = self.policy.dasp_model
+        if self.uses_dasp and not model.is_trained and self.pretrain_steps == 0 and not self.finetune:
+            raise ValueError(
+                f"dasp_pretrain_steps=0 with dasp_finetune={self.dasp_finetune!r}: the {self.policy.dasp_model_kind} "
+                "DASP model would never be trained, and its terms would score with random weights; pretrain it "
+                "(dasp_pretrain_steps > 0), finetune it (dasp_finetune=True), or turn the terms off (dasp_alpha=0, "
+                "dasp_critic_lambda=0)"
+            )
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -180,6 +183,7 @@ class DASP(RORL):
         """Pretrain the DASP model when the method uses it and it is not trained yet, resuming an interrupted
         pretraining where it stopped (its step count and optimizer travel with the model), with ``learn()``'s
         progress bar and log interval; freeze it unless finetuned."""
+        self._check_dasp_model_trains()
         model = self.policy.dasp_model
         if self.uses_dasp and not model.is_trained:
             steps_left = max(self.pretrain_steps - int(model.n_updates.item()), 0)
