@@ -9,8 +9,9 @@ levels and modes, without training again.
 
 Every finished cell under ``OUT/cells`` of the ``--configs`` given (default: all) is loaded (``last_model.zip``, or
 ``last_model.d3`` for the TD3+BC anchor, which needs the ``anchors`` extra) and evaluated with
-``sb3_dasp.oos.evaluate_oos`` from its evaluation seed (10000 + seed, as in the runner). Writes
-``OUT/oos-step<k>.csv`` and ``OUT/oos-step<k>.md`` and prints the table.
+``sb3_dasp.oos.evaluate_oos`` from its evaluation seed (10000 + seed, as in the runner); a cell whose model was not
+kept is named in the report and left out. Writes ``OUT/oos-step<k>.csv`` and ``OUT/oos-step<k>.md`` (with ``--tag T``
+``OUT/oos-step<k>-T.*``, beside an earlier report) and prints the table.
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.oos import evaluate_oos
 
 
+def has_final_model(folder: Path) -> bool:
+    """Whether a cell's folder holds its final model (``last_model.zip``, or ``last_model.d3`` for TD3+BC)."""
+    return (folder / "last_model.zip").exists() or (folder / "last_model.d3").exists()
+
+
 def load_final_model(folder: Path, config: str) -> Any:
     """The final model of a cell: a zip of the package's algorithms, or a d3rlpy model behind SB3's ``predict``."""
     if (folder / "last_model.zip").exists():
@@ -47,15 +53,18 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--start-step", type=int, required=True, help="agent steps before the perturbation")
     parser.add_argument("--episodes", type=int, default=5, help="episodes per condition")
     parser.add_argument("--configs", nargs="+", default=None, help="configurations to include (default: all)")
+    parser.add_argument("--tag", default=None, help="end the reports' names with -TAG (default: no tag)")
     parser.add_argument("--overwrite", action="store_true", help="replace the reports of an earlier run")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     out = Path(args.out)
-    stem = out / f"oos-step{args.start_step}"
+    stem = out / (f"oos-step{args.start_step}" + (f"-{args.tag}" if args.tag else ""))
     refuse_overwrite(stem.with_suffix(".csv"), stem.with_suffix(".md"), overwrite=args.overwrite)
-    cells = [cell for cell in finished_cells(out) if args.configs is None or cell[1]["config"] in args.configs]
+    chosen = [cell for cell in finished_cells(out) if args.configs is None or cell[1]["config"] in args.configs]
+    cells = [cell for cell in chosen if has_final_model(cell[0])]
     if not cells:
-        raise SystemExit(f"No finished cells with configs {args.configs} under {out}/cells")
+        raise SystemExit(f"No finished cells with configs {args.configs} and a saved model under {out}/cells")
+    missing = [f"{result['config']} seed {result['seed']}" for folder, result in chosen if not has_final_model(folder)]
     results = [result for _, result in cells]
     datasets = {
         dataset_id: resolve_dataset(dataset_id, download=False) for dataset_id in {r["dataset"] for r in results}
@@ -75,7 +84,9 @@ def main(argv: list[str] | None = None) -> str:
     command = "python -m benchmarks.oos_eval " + shlex.join(sys.argv[1:] if argv is None else argv)
     text = (
         f"# OOS-MuJoCo, perturbation after {args.start_step} agent steps\n\n`{command}`\n\n"
-        f"{args.episodes} episodes per condition, final models of {len(results)} cells.\n\n"
+        f"{args.episodes} episodes per condition, final models of {len(results)} cells"
+        + (f" (left out, their models not kept: {', '.join(missing)})" if missing else "")
+        + ".\n\n"
         f"Machine: {machine_description()}\n\n{oos_table(results)}"
     )
     with atomic_write(stem.with_suffix(".md"), "w") as file:

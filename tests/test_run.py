@@ -220,6 +220,14 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     with pytest.raises(SystemExit, match=r"No finished cells with configs \['dasp'\]"):
         oos_eval.main([str(out), "--start-step", "2", "--configs", "dasp"])
     assert "| sacn | 2 |" in oos_eval.main([str(out), "--start-step", "2", "--episodes", "1", "--configs", "sacn"])
+    # a tagged report beside the earlier one; a cell whose model was not kept is named and left out
+    seed1 = next((out / "cells").rglob("seed1"))
+    (seed1 / "last_model.zip").rename(seed1 / "kept.zip")
+    text = oos_eval.main([str(out), "--start-step", "1", "--episodes", "1", "--tag", "later"])
+    assert "final models of 1 cells (left out, their models not kept: sacn seed 1)" in text
+    assert (out / "oos-step1-later.md").read_text() == text and "| sacn | 1 |" in text
+    assert "| sacn | 2 |" in (out / "oos-step1.md").read_text()
+    (seed1 / "kept.zip").rename(seed1 / "last_model.zip")
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
