@@ -1,6 +1,6 @@
 """
-RL Zoo integration: run rl-zoo3's own ``train`` and ``enjoy`` (and ``train -optimize``) with ``--algo`` one of
-``sacn``, ``edac``, ``rorl`` or ``dasp``.
+RL Zoo integration: run rl-zoo3's own ``train``, ``enjoy`` and ``record_video`` (and ``train -optimize``) with
+``--algo`` one of ``sacn``, ``edac``, ``rorl`` or ``dasp``.
 
 rl-zoo3 checks ``--algo`` against its ``ALGOS`` registry before anything else, so the package registers its
 algorithms first::
@@ -8,6 +8,7 @@ algorithms first::
     python -m sb3_dasp.zoo train --algo rorl --env Hopper-v5
     python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5
     python -m sb3_dasp.zoo enjoy --algo dasp --env Hopper-v5 -f logs/ --no-render
+    MUJOCO_GL=egl python -m sb3_dasp.zoo record_video --algo dasp --env Hopper-v5 -f logs/ -n 1000
     python -m sb3_dasp.zoo train --algo dasp --env Hopper-v5 -optimize \\
         --storage logs/study.log --study-name dasp-hopper
 
@@ -19,6 +20,7 @@ carry and logs the D4RL normalised score (``eval/normalized_score``) during trai
 """
 
 import argparse
+import runpy
 import sys
 import warnings
 from collections import OrderedDict
@@ -319,14 +321,19 @@ def _check_budget(args: list[str]) -> None:
         raise SystemExit(f"-n {budget}: the number of gradient steps must be positive (or left out for the YAML's)")
 
 
+def record_video() -> None:
+    """rl-zoo3's ``record_video``, whose code runs as a script (the module has no function to call)."""
+    runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+
+
 #: The rl-zoo3 commands the entry point runs (``train`` also runs ``-optimize``).
-COMMANDS = {"train": rl_zoo3.train.train, "enjoy": enjoy}
+COMMANDS: dict[str, Callable[[], Any]] = {"train": rl_zoo3.train.train, "enjoy": enjoy, "record_video": record_video}
 
 
 def main(argv: list[str] | None = None) -> None:
     """
-    Register the package's algorithms, then run an rl-zoo3 command with its own arguments: ``train ...`` or
-    ``enjoy ...``.
+    Register the package's algorithms, then run an rl-zoo3 command with its own arguments: ``train ...``,
+    ``enjoy ...`` or ``record_video ...``.
 
     :param argv: the command and its arguments (None: ``sys.argv[1:]``)
     """

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -142,6 +143,23 @@ def test_enjoy(workdir: Path, trained: tuple[str, Path], capsys: pytest.CaptureF
     assert n_episodes > 0 and f"{n_episodes} Episodes" in out
 
 
+@pytest.mark.parametrize("trained", ["dasp"], indirect=True)
+def test_record_video(workdir: Path, trained: tuple[str, Path]) -> None:
+    # MuJoCo picks its OpenGL backend when it is imported, so headless rendering (EGL) needs a process of its own
+    env = {**os.environ, "MUJOCO_GL": "egl", "MINARI_DATASETS_PATH": str(workdir / "datasets")}
+    probe = "import gymnasium as gym; e = gym.make('Hopper-v5', render_mode='rgb_array'); e.reset(); e.render()"
+    if subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode:
+        pytest.skip("MuJoCo cannot render headless here (no EGL)")
+    algo, run = trained
+    videos = workdir / "videos"
+    command = [sys.executable, "-m", "sb3_dasp.zoo", "record_video", "--algo", algo, "--env", "Hopper-v5",
+               "-f", str(workdir / "logs" / algo), "-n", "20", "-o", str(videos)]  # fmt: skip
+    result = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert f"Loading {run / 'Hopper-v5.zip'}" in result.stdout
+    assert [path.stat().st_size > 0 for path in videos.glob("*.mp4")] == [True]
+
+
 def test_optimize_and_train_a_trial(workdir: Path) -> None:
     storage, logs = workdir / "study.log", workdir / "optimize"
     study_args = ["--storage", storage, "--study-name", "dasp-test"]
@@ -261,5 +279,5 @@ def test_module_entry_point_registers_the_algorithms() -> None:
     result = subprocess.run(command, capture_output=True, text=True, check=True)
     choices = result.stdout.replace("\n", "").replace(" ", "")
     assert all(f",{algo}" in choices for algo in ALGORITHMS) and "--study-name" in result.stdout
-    with pytest.raises(SystemExit, match=r"usage: python -m sb3_dasp.zoo \{train,enjoy\}"):
+    with pytest.raises(SystemExit, match=r"usage: python -m sb3_dasp.zoo \{train,enjoy,record_video\}"):
         main(["plot"])
