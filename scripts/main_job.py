@@ -9,7 +9,7 @@ The settings are the authors' hopper-medium preset with K = 2 perturbations per 
 and ``dasp_alpha=1``: the variant that passes the validity study, at the weight that learned past the data on 1M
 transitions (``benchmarks/RESULTS.md``; the package's default DASP model is chosen by measurement in #17).
 
-    python scripts/main_job.py                       # about 25 minutes on 2 CPU cores without AMX
+    python scripts/main_job.py                       # about 29 minutes on 2 CPU cores without AMX
     python scripts/main_job.py --steps 3000000 --num-samples 20   # the authors' budget and K
 """
 
