@@ -9,11 +9,13 @@ the default on an AMX CPU; fp32), with ``--n-critics`` critics of ``--net-arch``
 - ``edac``: EDAC with eta 1;
 - ``rorl``: ``preset("hopper-medium", "rorl")``, K = 20 perturbations per state;
 - ``dasp``: ``preset("hopper-medium", "dasp")``, the paper's latent forward model;
-- ``dasp-res``: the same with the residual forward model.
+- ``dasp-res``: the same with the residual forward model;
+- ``dasp-authors``: the same with the authors' DASP model (``dasp_model="authors"``), trained on each step's batch.
 
 ``--num-samples K [K ...]`` replaces the presets' K (one row per K for RORL and the DASPs). The DASP model is
 pretrained for ``--pretrain-steps`` steps by one ``learn()`` call before any timing, so pretraining is not timed;
-``--net-arch`` sets the actor's and critics' layers, the DASP model keeps its own (two of 256).
+``--net-arch`` sets the actor's and critics' layers, the DASP model keeps its own (two of 256, the authors' two of
+750).
 SB3's ``SAC(n_critics=...)`` (SB3's default 2 x 256 networks, fp32) runs in the same process.
 
 Timing: all runs share one process and one Hopper-sized dataset (obs 11, action 3; random transitions, which cost
@@ -30,7 +32,8 @@ terms off (the median of that difference over the rounds); what is left when eve
 (the actor pass, entropy coefficient, SAC-N's ``policy`` and ``td`` terms, both updates, the target update). Work
 two terms share is counted in the term switched off last: the actor pass at RORL's perturbed states, which the
 DASP actor term reuses, counts in ``policy_smooth``, and ``dasp_actor`` and ``dasp_critic`` are what DASP adds to
-RORL.
+RORL (with the authors' model, ``dasp-authors``, trained on each step's batch, ``dasp_actor`` includes that update:
+the model trains only while a DASP term is on).
 
 FLOPs: ``torch.utils.flop_counter.FlopCounterMode`` over one gradient step counts the matmuls of the forward and
 backward passes (``mm``, ``addmm``, ``bmm``, ``baddbmm``: 2 m n k each; element-wise work and the optimiser are not
@@ -85,9 +88,9 @@ from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.presets import preset
 
 #: The configurations, in the order they run and print.
-CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res")
+CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res", "dasp-authors")
 #: The configurations with K perturbations per state (the others have no K).
-PERTURBED_CONFIGS = ("rorl", "dasp", "dasp-res")
+PERTURBED_CONFIGS = ("rorl", "dasp", "dasp-res", "dasp-authors")
 #: The dataset whose authors' settings RORL and DASP run with.
 PRESET = "hopper-medium"
 #: The issue's goal: this fraction of the matmul peak, for these configurations, at this K.
@@ -229,6 +232,8 @@ def build(
         kwargs.update(preset(PRESET, "dasp"), dasp_pretrain_steps=args.pretrain_steps)
         if config == "dasp-res":
             policy_kwargs["dasp_forward_model"] = "residual"
+        elif config == "dasp-authors":  # trained jointly: its own update is part of every step
+            policy_kwargs["dasp_model"] = "authors"
     if num_samples is not None:
         kwargs["num_samples"] = num_samples
     kwargs.update(n_critics=args.n_critics)

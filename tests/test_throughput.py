@@ -30,7 +30,18 @@ TERM_KEYS = {"ms_per_term", "flops_per_term", "term_peak_fraction"}
 
 def test_main_runs_and_writes_json_lines(tmp_path):
     out = tmp_path / "throughput.jsonl"
-    argv = [*TINY, "--configs", "sacn", "rorl", "dasp", "--precisions", "bf16", "fp32", "--nonfinite-check"]
+    argv = [
+        *TINY,
+        "--configs",
+        "sacn",
+        "rorl",
+        "dasp",
+        "dasp-authors",
+        "--precisions",
+        "bf16",
+        "fp32",
+        "--nonfinite-check",
+    ]
     lines = throughput.main([*argv, "--out", str(out)])
 
     assert [json.loads(line) for line in out.read_text().splitlines()] == lines
@@ -40,7 +51,7 @@ def test_main_runs_and_writes_json_lines(tmp_path):
     assert header["peak_shape"] == [[2, 2 * 16, 32], [2, 32, 32]]  # critics, K * batch, width
     assert set(header["peak_gflop_s"]) == {"bf16", "fp32"}
     assert all(gflops > 0 for gflops in header["peak_gflop_s"].values())
-    assert "--configs sacn rorl dasp" in header["command"]
+    assert "--configs sacn rorl dasp dasp-authors" in header["command"]
 
     assert [(row["config"], row["precision"], row["num_samples"]) for row in rows] == [
         ("sb3_sac", "fp32", None),
@@ -50,6 +61,8 @@ def test_main_runs_and_writes_json_lines(tmp_path):
         ("rorl", "fp32", 2),
         ("dasp", "bf16", 2),
         ("dasp", "fp32", 2),
+        ("dasp-authors", "bf16", 2),
+        ("dasp-authors", "fp32", 2),
     ]
     sb3, *ours = rows
     assert set(sb3) >= ROW_KEYS and not TERM_KEYS & set(sb3)
@@ -59,6 +72,7 @@ def test_main_runs_and_writes_json_lines(tmp_path):
         "rorl": {"sacn_core", "policy_smooth", "q_smooth", "ood"},
         "dasp": {"sacn_core", "policy_smooth", "q_smooth", "ood", "dasp_actor", "dasp_critic"},
     }
+    terms["dasp-authors"] = terms["dasp"]
     for row in ours:
         assert set(row) >= ROW_KEYS | TERM_KEYS
         assert row["steps_per_s"] > 0 and row["flops_per_step"] > 0 and len(row["rounds_ms"]) == 1
