@@ -62,6 +62,18 @@ at_step() {  # at_step FOLDER... --step N --out FILE: every cell of the folders 
 run --budget 30000 --configs dasp-a1-k2-res --seeds 1 2 "${medium[@]}"
 run --budget 30000 --configs dasp-k2-authors --seeds 0 1 2 "${medium[@]}"
 run --budget 30000 --configs dasp-a1-k2-res --seeds 0 "${medium[@]}"  # again: its model was lost
+$py - $out/lineage-1m-dasp-a1-seed0-stop21 $out/lineage-1m-dasp/cells/bench1m__hopper__medium-v0/dasp-a1-k2-res/seed0 \
+  > $out/lineage-1m-dasp/seed0-rerun-check.txt <<'EOF' || echo "rerun check failed"
+import sys
+import numpy as np
+first, again = (np.load(f"{folder}/evaluations.npz") for folder in sys.argv[1:])
+n = len(again["timesteps"])
+print(f"dasp-a1-k2-res seed 0, trained again (stop 23) against its first run (stops 20-21), {n} evaluations:")
+for key in ("timesteps", "results", "ep_lengths", "normalized_results"):
+    print(f"{key}: identical {np.array_equal(first[key][:n], again[key])}")
+print("first run, normalised score:", np.round(first["normalized_results"][:n].mean(1), 1).tolist())
+print("again, normalised score:    ", np.round(again["normalized_results"].mean(1), 1).tolist())
+EOF
 at_step $out/lineage-1m-dasp $out/lineage-1m-stop15 --step 30000 --out $out/lineage-1m-dasp/at_step-30k.md
 analyse $out/lineage-1m-dasp 30k "${decision[@]}"
 # 2. the same on Hopper medium-expert, with RORL beside them
