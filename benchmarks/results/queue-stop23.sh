@@ -62,7 +62,8 @@ at_step() {  # at_step FOLDER... --step N --out FILE: every cell of the folders 
 run --budget 30000 --configs dasp-a1-k2-res --seeds 1 2 "${medium[@]}"
 run --budget 30000 --configs dasp-k2-authors --seeds 0 1 2 "${medium[@]}"
 run --budget 30000 --configs dasp-a1-k2-res --seeds 0 "${medium[@]}"  # again: its model was lost
-$py - $out/lineage-1m-dasp-a1-seed0-stop21 $out/lineage-1m-dasp/cells/bench1m__hopper__medium-v0/dasp-a1-k2-res/seed0 \
+$py - $out/lineage-1m-dasp-a1-seed0-stop21/cells/bench1m__hopper__medium-v0/dasp-a1-k2-res/seed0 \
+  $out/lineage-1m-dasp/cells/bench1m__hopper__medium-v0/dasp-a1-k2-res/seed0 \
   > $out/lineage-1m-dasp/seed0-rerun-check.txt <<'EOF' || echo "rerun check failed"
 import sys
 import numpy as np
