@@ -30,18 +30,8 @@ TERM_KEYS = {"ms_per_term", "flops_per_term", "term_peak_fraction"}
 
 def test_main_runs_and_writes_json_lines(tmp_path):
     out = tmp_path / "throughput.jsonl"
-    argv = [
-        *TINY,
-        "--configs",
-        "sacn",
-        "rorl",
-        "dasp",
-        "dasp-authors",
-        "--precisions",
-        "bf16",
-        "fp32",
-        "--nonfinite-check",
-    ]
+    argv = [*TINY, "--configs", "sacn", "rorl", "dasp", "dasp-authors", "--precisions", "bf16", "fp32",
+            "--nonfinite-check"]  # fmt: skip
     lines = throughput.main([*argv, "--out", str(out)])
 
     assert [json.loads(line) for line in out.read_text().splitlines()] == lines
@@ -71,8 +61,8 @@ def test_main_runs_and_writes_json_lines(tmp_path):
         "sacn": {"sacn_core"},
         "rorl": {"sacn_core", "policy_smooth", "q_smooth", "ood"},
         "dasp": {"sacn_core", "policy_smooth", "q_smooth", "ood", "dasp_actor", "dasp_critic"},
+        "dasp-authors": {"sacn_core", "policy_smooth", "q_smooth", "ood", "dasp_actor", "dasp_critic"},
     }
-    terms["dasp-authors"] = terms["dasp"]
     for row in ours:
         assert set(row) >= ROW_KEYS | TERM_KEYS
         assert row["steps_per_s"] > 0 and row["flops_per_step"] > 0 and len(row["rounds_ms"]) == 1
