@@ -17,6 +17,7 @@ kept is named in the report and left out. Writes ``OUT/oos-step<k>.csv`` and ``O
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -56,6 +57,8 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--tag", default=None, help="end the reports' names with -TAG (default: no tag)")
     parser.add_argument("--overwrite", action="store_true", help="replace the reports of an earlier run")
     args = parser.parse_args(argv)
+    if args.tag is not None and not re.fullmatch(r"[\w.-]+", args.tag):
+        parser.error(f"--tag {args.tag!r}: use letters, digits, '_', '.' or '-' (it ends the reports' file names)")
     th.set_num_threads(1)
     out = Path(args.out)
     stem = out / (f"oos-step{args.start_step}" + (f"-{args.tag}" if args.tag else ""))

@@ -194,7 +194,7 @@ def test_extend_takes_finished_cells_on_to_a_larger_budget(hopper_ids, tmp_path,
         run.main([*argv, "--budget", "80", "--extend", "--out", str(tmp_path / "long")])
 
 
-def test_workers_and_oos(hopper_ids, tmp_path):
+def test_workers_and_oos(hopper_ids, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "1", "--workers", "2", "--oos"]
     text = run.main([*argv, "--oos-episodes", "1", "--oos-start-step", "3", *TINY, "--out", str(out)])
@@ -228,6 +228,9 @@ def test_workers_and_oos(hopper_ids, tmp_path):
     assert (out / "oos-step1-later.md").read_text() == text and "| sacn | 1 |" in text
     assert "| sacn | 2 |" in (out / "oos-step1.md").read_text()
     (seed1 / "kept.zip").rename(seed1 / "last_model.zip")
+    with pytest.raises(SystemExit):  # a tag that would name another folder
+        oos_eval.main([str(out), "--start-step", "1", "--tag", "../later"])
+    assert "--tag '../later': use letters" in capsys.readouterr().err
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
