@@ -229,7 +229,7 @@ def test_policy_defaults_per_model(point_dataset):
         assert sized.policy.dasp_model.z_dim == 3
 
 
-def test_raw_states_as_the_authors_code_feeds_them(point_dataset):
+def test_raw_states_as_the_authors_code_feeds_them(point_dataset, tmp_path):
     """dasp_normalize_states=False: the model sees raw states (the statistics are still stored and saved)."""
     policy_kwargs = dict(dasp_model="authors", dasp_hidden_dim=16, dasp_normalize_states=False)
     model = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=policy_kwargs, n_critics=2)
@@ -237,6 +237,9 @@ def test_raw_states_as_the_authors_code_feeds_them(point_dataset):
     obs = th.as_tensor(point_dataset[0].observations[:5], dtype=th.float32)
     assert not dasp_model.normalize_states and th.equal(dasp_model._normalize(obs), obs)
     assert not th.equal(dasp_model.state_std, th.ones_like(dasp_model.state_std))  # stored all the same
+    model.save(tmp_path / "raw")  # and it stays raw in the zip
+    loaded = DASP.load(tmp_path / "raw").policy.dasp_model
+    assert not loaded.normalize_states and th.equal(loaded.state_std, dasp_model.state_std)
     policy_kwargs["dasp_normalize_states"] = True
     normalised = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=policy_kwargs, n_critics=2)
     expected = (obs - dasp_model.state_mean) / dasp_model.state_std
@@ -250,6 +253,7 @@ def test_raw_states_as_the_authors_code_feeds_them(point_dataset):
         (dict(dasp_model="authors", dasp_forward_model="residual"), "dasp_forward_model='residual' is for the paper"),
         (dict(dasp_beta=0.5), "dasp_beta=0.5 is the KL weight of the authors' model"),
         (dict(dasp_normalize_states=False), "dasp_normalize_states=False is for the authors' model"),
+        (dict(dasp_model="authors", dasp_normalize_states="no"), "dasp_normalize_states='no' must be True or False"),
     ],
 )
 def test_policy_refuses(point_dataset, policy_kwargs, match):

@@ -19,7 +19,7 @@ from sb3_dasp.common.policies import (
     NormalizedFlattenExtractor,
     OfflineSACPolicy,
 )
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.authors_model import AUTHORS_BETA, AuthorsDASPModel
 from sb3_dasp.dasp.density import DASP_MODELS, BaseDASPModel, DASPModel
 
@@ -110,6 +110,7 @@ class DASPPolicy(OfflineSACPolicy):
             )
         if dasp_model == "paper" and dasp_beta is not None:
             raise ValueError(f"dasp_beta={dasp_beta} is the KL weight of the authors' model: pass dasp_model='authors'")
+        check_bool("dasp_normalize_states", dasp_normalize_states)
         if dasp_model == "paper" and not dasp_normalize_states:
             raise ValueError("dasp_normalize_states=False is for the authors' model: the paper's always normalises")
         # checked here, under the names users pass (the DASP models check them again as hidden_dim, ...)
