@@ -10,7 +10,9 @@ the default on an AMX CPU; fp32), with ``--n-critics`` critics of ``--net-arch``
 - ``rorl``: ``preset("hopper-medium", "rorl")``, K = 20 perturbations per state;
 - ``dasp``: ``preset("hopper-medium", "dasp")``, the paper's latent forward model;
 - ``dasp-res``: the same with the residual forward model;
-- ``dasp-authors``: the same with the authors' DASP model (``dasp_model="authors"``), trained on each step's batch.
+- ``dasp-authors``: the same with the authors' DASP model (``dasp_model="authors"``), trained on each step's batch,
+  on normalised states (the package's default; the grid's ``-authors`` cells feed raw states, as their code: the
+  same matmuls, so the same step time).
 
 ``--num-samples K [K ...]`` replaces the presets' K (one row per K for RORL and the DASPs). The DASP model is
 pretrained for ``--pretrain-steps`` steps by one ``learn()`` call before any timing, so pretraining is not timed;
