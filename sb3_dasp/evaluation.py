@@ -18,7 +18,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_dasp.common.atomic import atomic_save
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.datasets.references import check_reference_scores
 
@@ -198,6 +198,9 @@ class NormalizedEvalCallback(EvalCallback):
     ):
         check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
         check_number("eval_freq", eval_freq, 1, integer=True)
+        if eval_seed is not None:  # checked now, not at the first evaluation after eval_freq steps of training
+            check_number("eval_seed", eval_seed, 0, integer=True)
+        check_bool("overwrite", overwrite)
         super().__init__(
             eval_env,
             callback_on_new_best=callback_on_new_best,

@@ -49,6 +49,7 @@ from sb3_dasp.common.atomic import AtomicWriteError, atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
+from sb3_dasp.common.validation import check_bool
 from sb3_dasp.version import __version__
 
 #: The formats of :func:`export_policy` and the suffix of their files.
@@ -459,6 +460,7 @@ def export_policy(
     """
     if format not in FORMATS:
         raise ValueError(f"Unknown export format {format!r}: expected one of {', '.join(FORMATS)}")
+    check_bool("force", force)
     if format == "onnx":
         _import_onnx()  # before loading the model
     out = pathlib.Path(out)

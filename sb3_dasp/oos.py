@@ -24,7 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.evaluation import DatasetLike, evaluate_normalized, reference_scores
 
 OOS_LEVELS = ("slight", "moderate", "large")
@@ -213,6 +213,7 @@ def make_oos_env(
     :param push_direction: Direction of the force of ``"push"`` in the world frame (normalised).
     :return: ``TimeLimit(OOSWrapper(env))`` (no TimeLimit when the env registers no ``max_episode_steps``).
     """
+    check_number("start_step", start_step, 1, integer=True)  # before it is compared with the episode limit
     max_episode_steps = gym.spec(env_id).max_episode_steps
     if max_episode_steps is not None and start_step >= max_episode_steps:
         raise ValueError(
@@ -271,6 +272,8 @@ def evaluate_oos(
             raise ValueError(f"{name}={choices!r} must be a sequence of names: pass {name}=({choices!r},)")
         for choice in choices:  # also when the other list is empty and no wrapper is made
             _check_choice(name[:-1], choice, options)
+    check_number("seed", seed, 0, integer=True)
+    check_bool("deterministic", deterministic)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     ref_min, ref_max = (None, None) if references is None else references
     conditions: list[tuple[str | None, str | None]] = [(None, None)]

@@ -205,8 +205,14 @@ def test_learn_names_its_tensorboard_run_and_refuses_a_log_interval_below_one(ho
     model.learn(2)
     model.learn(2, tb_log_name="mine")
     assert sorted(path.name for path in tmp_path.iterdir()) == ["SACN_1", "mine_1"]  # the class name by default
-    with pytest.raises(ValueError, match="log_interval=0 must be >= 1"):
-        model.learn(2, log_interval=0)
+    for bad in (0, 2.5, True, "10"):
+        with pytest.raises(ValueError, match=f"log_interval={bad!r} must be an integer >= 1"):
+            model.learn(2, log_interval=bad)
+    with pytest.raises(ValueError, match="download='no' must be True or False"):
+        model.set_dataset(hopper_dataset, download="no")
+    model.save(tmp_path / "model")
+    with pytest.raises(ValueError, match="download='no' must be True or False"):
+        SACN.load(tmp_path / "model", dataset=hopper_dataset, download="no")
 
 
 def test_a_given_target_entropy_is_learned_toward(hopper_dataset):
@@ -336,7 +342,12 @@ BAD_RORL = [
 ]
 BAD = {
     SACN: BAD_COMMON,
-    EDAC: [*BAD_COMMON, (dict(eta=-1.0), "eta=-1.0"), (dict(n_critics=1), "n_critics=1 must be >= 2")],
+    EDAC: [
+        *BAD_COMMON,
+        (dict(eta=-1.0), "eta=-1.0"),
+        (dict(n_critics=1), "n_critics=1 must be >= 2"),
+        (dict(n_critics="3"), "n_critics='3' must be an integer"),
+    ],
     RORL: [*BAD_COMMON, *BAD_RORL],
     DASP: [
         *BAD_COMMON,

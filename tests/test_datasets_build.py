@@ -25,6 +25,7 @@ from sb3_dasp.datasets import (
     mix,
     replay,
     subset,
+    train_behavior,
 )
 from sb3_dasp.datasets.__main__ import main
 from sb3_dasp.datasets.behavior import shipped_policy_path
@@ -350,6 +351,32 @@ def test_export_policy_takes_sb3_sac_zips_only(tmp_path: Path, capsys: pytest.Ca
 def test_an_empty_policy_list_is_refused() -> None:
     with pytest.raises(ValueError, match=r"policy=\[\] names no policy"):
         collect("Pendulum-v1", "local/pendulum/none-v0", [], size=10)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(size=2.5), "size=2.5 must be an integer >= 1"),
+        (dict(size=10, n_envs=0), "n_envs=0 must be an integer >= 1"),
+        (dict(size=10, force="no"), "force='no' must be True or False"),  # a string would replace the dataset
+    ],
+)
+def test_collect_refuses_bad_arguments_before_any_work(kwargs: dict, match: str, datasets_path: Path) -> None:
+    with pytest.raises(ValueError, match=match):
+        collect("Pendulum-v1", "local/pendulum/none-v0", "random", **kwargs)
+
+
+def test_the_python_api_refuses_what_the_command_line_would(datasets_path: Path, tmp_path: Path) -> None:
+    """The functions behind the subcommands check their arguments as argparse's types do, before any work."""
+    with pytest.raises(ValueError, match="size=2.5 must be an integer >= 1"):
+        subset("local/pendulum/random-v0", "local/pendulum/part-v0", size=2.5)
+    with pytest.raises(ValueError, match="every=0 must be an integer >= 1"):
+        train_behavior("Pendulum-v1", steps=100, every=0, out_dir=tmp_path / "run")
+    with pytest.raises(ValueError, match="force='no' must be True or False"):
+        train_behavior("Pendulum-v1", steps=100, every=100, out_dir=tmp_path / "run", force="no")
+    with pytest.raises(ValueError, match="force=1 must be True or False"):
+        export_policy(tmp_path / "sac.zip", tmp_path / "actor.zip", force=1)
+    assert not (tmp_path / "run").exists() and not (tmp_path / "actor.zip").exists()
 
 
 def test_policy_spaces_must_fit(behavior: Path) -> None:

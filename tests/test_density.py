@@ -50,6 +50,8 @@ def test_model_sizes():
     assert DASPModel(11, 3, z_dim=4).z_dim == 4
     with pytest.raises(ValueError, match="z_dim=0"):
         DASPModel(11, 3, z_dim=0)
+    with pytest.raises(ValueError, match="hidden_dim=2.5 must be an integer >= 1"):
+        DASPModel(11, 3, hidden_dim=2.5)
     assert not hasattr(DASPModel(11, 3), "dynamics_out")
     assert DASPModel(11, 3, hidden_dim=64, forward_model="residual").dynamics_out.out_features == 11
     with pytest.raises(ValueError, match="forward_model='physics' is not one of"):
@@ -214,6 +216,8 @@ def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_data
 def test_score_needs_tau():
     with pytest.raises(RuntimeError, match="tau is not set"):
         DASPModel(2, 2).score(th.zeros(1, 2), th.zeros(1, 2))
+    with pytest.raises(ValueError, match="tau=nan must be a number"):  # NaN is "not set": refused, not stored
+        DASPModel(2, 2).set_tau(float("nan"))
 
 
 def test_given_tau_is_used(point_dataset):

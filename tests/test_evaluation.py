@@ -308,6 +308,12 @@ def test_callback_refuses_an_earlier_runs_files_and_bad_counts(datasets, tmp_pat
     continued = callback()
     continued.load_evaluations(str(tmp_path / "run" / "evaluations.npz"), until=2)
     tiny_sac().learn(2, callback=continued)  # takes the earlier run up: allowed
-    for kwargs, match in ((dict(n_eval_episodes=0), "n_eval_episodes=0"), (dict(eval_freq=0), "eval_freq=0")):
+    refused = (
+        (dict(n_eval_episodes=0), "n_eval_episodes=0"),
+        (dict(eval_freq=0), "eval_freq=0"),
+        (dict(eval_seed=1.5), "eval_seed=1.5 must be an integer >= 0"),  # at construction, not after eval_freq steps
+        (dict(overwrite="False"), "overwrite='False' must be True or False"),
+    )
+    for kwargs, match in refused:
         with pytest.raises(ValueError, match=match):
             NormalizedEvalCallback(pendulum(), **kwargs)

@@ -352,6 +352,8 @@ def test_existing_output_is_refused_unless_forced(train, tmp_path):
 def test_unknown_format_is_refused(train, tmp_path, capsys):
     with pytest.raises(ValueError, match="'tflite'"):
         export_policy(train("SACN"), tmp_path / "actor.tflite", format="tflite")
+    with pytest.raises(ValueError, match="force='no' must be True or False"):
+        export_policy(train("SACN"), tmp_path / "actor.pt", format="torchscript", force="no")
     with pytest.raises(SystemExit) as exit_info:
         main([str(train("SACN")), "--format", "tflite"])
     assert exit_info.value.code == 2 and "'tflite'" in capsys.readouterr().err

@@ -306,6 +306,7 @@ class OfflineSAC(SAC):
         :param dataset: a Minari dataset id or a ``MinariDataset``
         :param download: download the id when it is not stored locally
         """
+        check_bool("download", download)
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved)
         check_env_matches(resolved, self.observation_space, self.action_space)
@@ -346,6 +347,7 @@ class OfflineSAC(SAC):
         :return: the model
         """
         check_device(device)
+        check_bool("download", download)
         saved = cls._check_zip(path)
         for name in BUILT_SETTINGS:
             if saved is not None and name in kwargs and name in saved and kwargs[name] != saved[name]:
@@ -452,8 +454,8 @@ class OfflineSAC(SAC):
             raise ValueError(
                 f"This model has no dataset: pass dataset=... to {name}(...), {name}.load(...) or set_dataset()"
             )
-        if log_interval is not None and log_interval < 1:
-            raise ValueError(f"log_interval={log_interval} must be >= 1 (or None for no logger dumps)")
+        if log_interval is not None:
+            check_number("log_interval", log_interval, 1, integer=True)  # None: no logger dumps
         check_number("total_timesteps", total_timesteps, 0)
         if total_timesteps != int(total_timesteps):  # 1e6 is a budget, 2.5 is not
             raise ValueError(f"total_timesteps={total_timesteps!r} must be a whole number of gradient steps")

@@ -10,6 +10,7 @@ import torch as th
 from torch import nn
 
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output, kl_diag_normal
+from sb3_dasp.common.validation import check_number
 
 if TYPE_CHECKING:
     from sb3_dasp.dasp.authors_model import AuthorsLossTerms
@@ -52,7 +53,13 @@ class DASPLossTerms(NamedTuple):
 
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> tuple[nn.Sequential, nn.Linear]:
-    """Two hidden ReLU layers (the paper's appendix table) and a separate output layer."""
+    """Two hidden ReLU layers (the paper's appendix table) and a separate output layer.
+
+    :param in_dim: input width
+    :param hidden_dim: width of both hidden layers
+    :param out_dim: output width
+    :return: the hidden layers and the output layer
+    """
     hidden = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim), nn.ReLU())
     return hidden, nn.Linear(hidden_dim, out_dim)
 
@@ -85,7 +92,12 @@ class GaussianHead(nn.Module):
 
 
 def kl_standard_normal(mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
-    """Closed-form ``KL(N(mean, std^2) || N(0, I))`` of a diagonal Gaussian, summed over dimensions."""
+    """Closed-form ``KL(N(mean, std^2) || N(0, I))`` of a diagonal Gaussian, summed over dimensions.
+
+    :param mean: the Gaussian's mean, (..., dim)
+    :param log_std: its log standard deviation, (..., dim)
+    :return: the KL, (...)
+    """
     return 0.5 * (th.exp(2 * log_std) + mean**2 - 1.0).sum(-1) - log_std.sum(-1)
 
 
@@ -115,12 +127,10 @@ class BaseDASPModel(nn.Module):
     optimizer: th.optim.Optimizer
 
     def _check_sizes(self) -> None:
-        """Refuse sizes below one."""
-        if min(self.obs_dim, self.action_dim, self.hidden_dim, self.z_dim) < 1:
-            raise ValueError(
-                f"{type(self).__name__} sizes must be positive: obs_dim={self.obs_dim}, action_dim={self.action_dim}, "
-                f"hidden_dim={self.hidden_dim}, z_dim={self.z_dim}"
-            )
+        """Refuse sizes that are not integers of at least one."""
+        sizes = dict(obs_dim=self.obs_dim, action_dim=self.action_dim, hidden_dim=self.hidden_dim, z_dim=self.z_dim)
+        for name, value in sizes.items():
+            check_number(name, value, 1, integer=True)
 
     @property
     def is_trained(self) -> bool:
@@ -429,4 +439,5 @@ class DASPModel(BaseDASPModel):
 
         :param tau: the threshold
         """
+        check_number("tau", tau)  # NaN would leave the model looking untrained
         self.tau.fill_(float(tau))

@@ -25,6 +25,7 @@ from stable_baselines3.sac.policies import Actor
 
 from sb3_dasp.common.atomic import atomic_save
 from sb3_dasp.common.saving import read_saved_data
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.datasets.references import check_env_id
 
 #: Folder of the behaviour policies shipped with the package (``<prefix>-<level>-policy.zip``).
@@ -74,6 +75,8 @@ class CheckpointEvalCallback(BaseCallback):
         save_replay_buffer: bool = False,
         verbose: int = 0,
     ):
+        check_number("every", every, 1, integer=True)
+        check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
         super().__init__(verbose)
         self.every = every
         self.out_dir = Path(out_dir)
@@ -134,7 +137,10 @@ def train_behavior(
     :return: Path of the returns CSV.
     """
     check_env_id(env_id)
-    if every <= 0 or steps < every:
+    check_number("steps", steps, 1, integer=True)
+    check_number("every", every, 1, integer=True)
+    check_bool("force", force)
+    if steps < every:
         raise ValueError(f"--every {every} must be positive and at most --steps {steps}.")
     if n_eval_episodes < 1:
         raise ValueError(f"--n-eval-episodes {n_eval_episodes} must be at least 1.")
@@ -176,6 +182,7 @@ def export_policy(checkpoint: str | Path, out_path: str | Path, force: bool = Fa
     :param force: Replace an existing file at ``out_path``.
     :return: ``out_path``.
     """
+    check_bool("force", force)
     out = Path(out_path)
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists: pass --force to replace it, or another --out.")

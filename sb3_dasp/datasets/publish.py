@@ -35,6 +35,7 @@ from minari.namespace import create_namespace, list_local_namespaces
 from minari.storage import get_dataset_path
 
 from sb3_dasp.common.atomic import AtomicWriteError, fsync_folder, os_error_hint, process_alive
+from sb3_dasp.common.validation import check_bool
 from sb3_dasp.datasets.loading import DatasetIntegrityError, check_dataset_files, check_dataset_id
 
 try:
@@ -353,6 +354,7 @@ def check_new_dataset_id(dataset_id: str, force: bool = False, source_ids: Seque
     :param source_ids: Ids of the datasets the new one is made from.
     """
     check_dataset_id(dataset_id)
+    check_bool("force", force)  # a string such as "no" would replace the dataset
     if dataset_id in source_ids:
         raise ValueError(f"Dataset {dataset_id!r} cannot be written over its own source: choose another id.")
     if dataset_exists(dataset_id) and not force:

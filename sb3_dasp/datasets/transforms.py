@@ -23,6 +23,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_dasp.common.actions import unscale_actions
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.datasets.loading import resolve_dataset
 from sb3_dasp.datasets.publish import StagedDataset, check_new_dataset_id, staged_dataset
 from sb3_dasp.datasets.references import check_env_id, env_reference_scores
@@ -146,8 +147,9 @@ def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, 
     :return: The new dataset.
     """
     check_new_dataset_id(dataset_id, force, [source_id])
+    check_number("size", size, 1, integer=True)
     source = resolve_dataset(source_id, download=False)
-    if not 0 < size <= source.total_steps:
+    if size > source.total_steps:
         raise ValueError(
             f"size={size} must be positive and at most the {source.total_steps} transitions of {source_id}: "
             "lower --size or collect a larger dataset."

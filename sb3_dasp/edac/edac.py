@@ -41,6 +41,7 @@ class EDAC(SACN):
         **kwargs: Any,
     ):
         check_number("eta", eta, 0.0)
+        check_number("n_critics", kwargs.get("n_critics", DEFAULT_N_CRITICS), 1, integer=True)
         if eta > 0 and kwargs.get("n_critics", DEFAULT_N_CRITICS) < 2:
             raise ValueError(f"EDAC's diversity term compares critics: n_critics={kwargs['n_critics']} must be >= 2")
         self.eta = eta
