@@ -24,6 +24,8 @@ own density score, a different scale: the presets hold the code's value, and ``p
 import difflib
 from typing import Any
 
+from sb3_dasp.common.validation import check_number
+
 #: Weight of both DASP terms in the authors' code, on every dataset: the actor's density penalty
 #: (``dasp_alpha``) and the critic's (``dasp_critic_lambda``, inside Q smoothing).
 AUTHORS_DASP_LAMBDA = 10.0
@@ -195,7 +197,12 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
     :raises ValueError: for an unknown name or algorithm, or ``alpha`` with RORL
     """
     _choice(name, PRESET_NAMES, "preset")
+    if not isinstance(algo, str):
+        raise ValueError(f"algo={algo!r} must be a name, one of {', '.join(PRESET_ALGOS)}")
     algo = _choice(algo.lower(), PRESET_ALGOS, "algorithm")
+    for alias, value in (("alpha", alpha), ("sigma", sigma)):  # checked under the names passed
+        if value is not None:
+            check_number(alias, value, 0.0)
     env = name.split("-")[0]
     # the perturbed rows are complete; the standard ones fill in the environment defaults
     values = dict(_DATASETS[name]) if name.endswith(_OOS_SUFFIX) else {**_ENV_DEFAULTS[env], **_DATASETS[name]}

@@ -249,6 +249,12 @@ def test_unknown_names_and_algorithms_are_refused():
         preset("hopper-medium", "sacn")
     with pytest.raises(ValueError, match=r"'rorl'"):
         preset("hopper-medium", "rorl", alpha=0.1)
+    with pytest.raises(ValueError, match=r"algo=None must be a name, one of rorl, dasp"):
+        preset("hopper-medium", None)
+    with pytest.raises(ValueError, match=r"alpha=-0.1 must be a number >= 0.0"):  # under the alias passed
+        preset("hopper-medium", alpha=-0.1)
+    with pytest.raises(ValueError, match=r"sigma='0.01' must be a number >= 0.0"):
+        preset("hopper-medium", sigma="0.01")
     with pytest.raises(ValueError, match=r"'ant-medium'"):
         default_dataset("ant-medium")
 
