@@ -253,3 +253,5 @@ def test_a_cuda_device_without_a_gpu_is_refused(hopper_dataset, tmp_path, monkey
     with pytest.raises(ValueError, match="device='cuda:1': no CUDA GPU"):
         SACN.load(tmp_path / "model", device="cuda:1")
     assert SACN.load(tmp_path / "model", device="auto").device.type == "cpu"
+    with pytest.raises(ValueError, match="device='gpu' is not a device: pass 'auto', 'cpu'"):
+        SACN("MlpPolicy", dataset=hopper_dataset, device="gpu", **SMALL)

@@ -26,7 +26,13 @@ def check_device(device: th.device | str) -> None:
     :param device: the device asked for (``"auto"``: the GPU when there is one)
     :raises ValueError: naming the device and the choices
     """
-    if device != "auto" and th.device(device).type == "cuda" and not th.cuda.is_available():
+    if device == "auto":
+        return
+    try:
+        kind = th.device(device).type
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device={device!r} is not a device: pass 'auto', 'cpu', 'cuda' or 'cuda:<index>'") from None
+    if kind == "cuda" and not th.cuda.is_available():
         raise ValueError(
             f"device={str(device)!r}: no CUDA GPU is available here; pass device='auto' (the GPU when there is one) "
             "or 'cpu'"
