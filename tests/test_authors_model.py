@@ -144,6 +144,10 @@ def test_sizes_and_defaults():
         AuthorsDASPModel(11, 3, z_dim=0)
     with pytest.raises(ValueError, match="beta=-1"):
         AuthorsDASPModel(11, 3, beta=-1.0)
+    with pytest.raises(ValueError, match="beta='1' must be a number >= 0"):
+        AuthorsDASPModel(11, 3, beta="1")
+    with pytest.raises(ValueError, match="normalize_states=1 must be True or False"):
+        AuthorsDASPModel(11, 3, normalize_states=1)
 
 
 def test_loss_matches_direct_computation(small_model):

@@ -61,6 +61,8 @@ def test_policy_kwargs_shape_actor_and_critics_as_in_sb3(hopper_dataset):
 def test_gsde_only_policy_arguments_are_warned_about(hopper_dataset):
     with pytest.warns(UserWarning, match=r"log_std_init=-1, clip_mean=3.0: they shape gSDE's exploration noise only"):
         SACN("MlpPolicy", dataset=hopper_dataset, **{**SMALL, "policy_kwargs": dict(log_std_init=-1, clip_mean=3.0)})
+    with pytest.warns(UserWarning, match=r"use_expln=True: they shape gSDE's exploration noise only"):
+        SACN("MlpPolicy", dataset=hopper_dataset, **{**SMALL, "policy_kwargs": dict(use_expln=True)})
 
 
 def test_actor_samples_as_sb3_squashed_gaussian(hopper_dataset):

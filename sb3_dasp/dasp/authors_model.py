@@ -3,12 +3,12 @@ whose code is also predicted from (s, a), scored by the auto-encoding loss of th
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar, NamedTuple
 
 import torch as th
 
 from sb3_dasp.common.torch_utils import fp32_output
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.density import BaseDASPModel, GaussianHead, kl_standard_normal, mlp
 
 #: The clamp of q_psi's log std in the authors' code.
@@ -87,12 +87,12 @@ class AuthorsDASPModel(BaseDASPModel):
         normalize_states: bool = True,
     ):
         super().__init__()
+        check_bool("normalize_states", normalize_states)
         self.normalize_states = normalize_states
         self.obs_dim, self.action_dim, self.hidden_dim = obs_dim, action_dim, hidden_dim
         self.z_dim = 2 * action_dim if z_dim is None else z_dim
         self._check_sizes()
-        if not (math.isfinite(beta) and beta >= 0):
-            raise ValueError(f"beta={beta} must be a finite number >= 0")
+        check_number("beta", beta, 0.0)
         self.beta = float(beta)
         self.q_psi = GaussianHead(obs_dim, hidden_dim, self.z_dim, (AUTHORS_LOG_STD_MIN, AUTHORS_LOG_STD_MAX))
         self.q_theta_hidden, self.q_theta_out = mlp(obs_dim + action_dim, hidden_dim, self.z_dim)
