@@ -254,6 +254,7 @@ def test_raw_states_as_the_authors_code_feeds_them(point_dataset, tmp_path):
     ("policy_kwargs", "match"),
     [
         (dict(dasp_model="vae"), "dasp_model='vae' is not one of"),
+        (dict(dasp_forward_model="physics"), "dasp_forward_model='physics' is not one of"),
         (dict(dasp_model="authors", dasp_forward_model="residual"), "dasp_forward_model='residual' is for the paper"),
         (dict(dasp_beta=0.5), "dasp_beta=0.5 is the KL weight of the authors' model"),
         (dict(dasp_normalize_states=False), "dasp_normalize_states=False is for the authors' model"),

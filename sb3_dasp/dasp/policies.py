@@ -21,7 +21,7 @@ from sb3_dasp.common.policies import (
 )
 from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.authors_model import AUTHORS_BETA, AuthorsDASPModel
-from sb3_dasp.dasp.density import DASP_MODELS, BaseDASPModel, DASPModel
+from sb3_dasp.dasp.density import DASP_MODELS, FORWARD_MODELS, BaseDASPModel, DASPModel
 
 #: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
 DEFAULT_HIDDEN_DIM = {"paper": DASPModel.DEFAULT_HIDDEN_DIM, "authors": AuthorsDASPModel.DEFAULT_HIDDEN_DIM}
@@ -103,6 +103,8 @@ class DASPPolicy(OfflineSACPolicy):
     ):
         if dasp_model not in DASP_MODELS:
             raise ValueError(f"dasp_model={dasp_model!r} is not one of {DASP_MODELS}")
+        if dasp_forward_model not in FORWARD_MODELS:  # under the name passed (DASPModel checks forward_model)
+            raise ValueError(f"dasp_forward_model={dasp_forward_model!r} is not one of {FORWARD_MODELS}")
         if dasp_model == "authors" and dasp_forward_model != "latent":
             raise ValueError(
                 f"dasp_forward_model={dasp_forward_model!r} is for the paper's DASP model: the authors' model "
