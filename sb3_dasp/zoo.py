@@ -20,11 +20,13 @@ carry and logs the D4RL normalised score (``eval/normalized_score``) during trai
 """
 
 import argparse
+import contextvars
 import runpy
 import sys
 import warnings
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +47,25 @@ from sb3_dasp.presets import PRESET_ALGOS, apply_preset
 
 #: The YAML files the package ships, one per algorithm (``<algo>.yml``) and ``dasp_oos.yml``.
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+#: The configuration a trial's samples are added to (see :func:`sampling_around`); None: not known.
+_TRIAL_BASE: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar("trial_base", default=None)
+
+
+@contextmanager
+def sampling_around(hyperparams: dict[str, Any]) -> Iterator[None]:
+    """
+    Let the samplers see the configuration their samples are added to, so that they leave out a parameter that
+    has no effect there (or that its algorithm refuses): ``q_ood_reg`` where the OOD term's uncertainty weight
+    ``q_ood_uncertainty_reg`` is 0 (the halfcheetah presets), ``dasp_tau`` with the authors' DASP model (its score
+    has no threshold). :class:`OfflineExperimentManager` samples every trial inside it.
+
+    :param hyperparams: the configuration's constructor arguments (the preset expanded)
+    """
+    token = _TRIAL_BASE.set(hyperparams)
+    try:
+        yield
+    finally:
+        _TRIAL_BASE.reset(token)
 
 
 def sample_sacn_params(
@@ -88,7 +109,8 @@ def sample_rorl_params(
 ) -> dict[str, Any]:
     """
     Sample RORL hyperparameters: SAC-N's, the weights of policy smoothing and of the OOD penalty (the preset of the
-    configuration gives the radii, K, the Q-smoothing weight and the uncertainty schedule).
+    configuration gives the radii, K, the Q-smoothing weight and the uncertainty schedule; no OOD weight where the
+    configuration's uncertainty weight is 0, see :func:`sampling_around`).
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused)
@@ -97,10 +119,9 @@ def sample_rorl_params(
     :return: constructor arguments
     """
     params = sample_sacn_params(trial, n_actions, n_envs, additional_args)
-    params.update(
-        policy_smooth_reg=trial.suggest_float("policy_smooth_reg", 0.01, 1.0, log=True),
-        q_ood_reg=trial.suggest_float("q_ood_reg", 0.05, 1.0, log=True),
-    )
+    params["policy_smooth_reg"] = trial.suggest_float("policy_smooth_reg", 0.01, 1.0, log=True)
+    if (_TRIAL_BASE.get() or {}).get("q_ood_uncertainty_reg", 1.0) > 0:  # at 0 the OOD term is off: no search
+        params["q_ood_reg"] = trial.suggest_float("q_ood_reg", 0.05, 1.0, log=True)
     return params
 
 
@@ -109,7 +130,8 @@ def sample_dasp_params(
 ) -> dict[str, Any]:
     """
     Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100, around the authors' 10, within
-    the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau``.
+    the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau`` (not with the authors' DASP
+    model, see :func:`sampling_around`).
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused)
@@ -118,11 +140,11 @@ def sample_dasp_params(
     :return: constructor arguments
     """
     params = sample_rorl_params(trial, n_actions, n_envs, additional_args)
-    params.update(
-        dasp_alpha=trial.suggest_float("dasp_alpha", 0.1, 100.0, log=True),
+    params["dasp_alpha"] = trial.suggest_float("dasp_alpha", 0.1, 100.0, log=True)
+    policy_kwargs = (_TRIAL_BASE.get() or {}).get("policy_kwargs") or {}
+    if policy_kwargs.get("dasp_model") != "authors":  # the authors' score has no threshold (and refuses one)
         # "auto": the median DASP loss on the data; numbers are nats per (normalised) state dimension
-        dasp_tau=trial.suggest_categorical("dasp_tau", ["auto", -2.5, -2.0, -1.0, 0.0]),
-    )
+        params["dasp_tau"] = trial.suggest_categorical("dasp_tau", ["auto", -2.5, -2.0, -1.0, 0.0])
     return params
 
 
@@ -166,7 +188,9 @@ class OfflineExperimentManager(ExperimentManager):
     - without ``-conf`` the configuration is the shipped ``<algo>.yml`` (:data:`HYPERPARAMS_DIR`), and
       ``-conf NAME.yml`` (a bare name) names a shipped file when no such file is in the working directory;
     - ``frame_stack``, ``--save-replay-buffer`` and rl-zoo3's ``ParallelTrainCallback`` are refused (and
-      ``main`` refuses an ``-n`` of 0 or below -1);
+      ``main`` refuses an ``-n`` of 0 or below -1); ``env_wrapper`` and ``vec_env_wrapper`` are warned about (the
+      evaluation runs through them, the dataset was not made through them);
+    - ``-optimize`` samples each trial around the configuration (:func:`sampling_around`);
     - ``-i`` refuses an ``n_critics`` or ``normalize_observations`` other than the saved model's (the algorithm's
       ``load``), and ``policy`` defaults to ``MlpPolicy``.
 
@@ -239,6 +263,13 @@ class OfflineExperimentManager(ExperimentManager):
                 f"frame_stack={hyperparams['frame_stack']}: the dataset's observations are not stacked, so {name} "
                 "would be evaluated on other observations than it trains on: drop the key"
             )
+        wrappers = [f"{key}={hyperparams[key]!r}" for key in ("env_wrapper", "vec_env_wrapper") if hyperparams.get(key)]
+        if wrappers:  # one that changes the spaces is refused by the dataset's check; others are not seen there
+            warnings.warn(
+                f"{', '.join(wrappers)}: the zoo evaluates {name} (and picks best_model.zip) through them, while the "
+                "dataset's transitions were not made through them: its scores are those of the wrapped environment",
+                stacklevel=2,
+            )
         hyperparams.setdefault("policy", "MlpPolicy")
         if hyperparams.get("normalize"):
             raise ValueError(
@@ -260,6 +291,15 @@ class OfflineExperimentManager(ExperimentManager):
                     "so this callback would stop training altogether: drop it"
                 )
         return processed
+
+    def objective(self, trial: optuna.Trial) -> float:
+        """rl-zoo3's objective, its samples drawn around the configuration (:func:`sampling_around`).
+
+        :param trial: the Optuna trial
+        :return: the trial's mean evaluation return
+        """
+        with sampling_around(self._hyperparams):
+            return super().objective(trial)
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
@@ -322,7 +362,14 @@ def _check_budget(args: list[str]) -> None:
 
 
 def record_video() -> None:
-    """rl-zoo3's ``record_video``, whose code runs as a script (the module has no function to call)."""
+    """rl-zoo3's ``record_video``, whose code runs as a script (the module has no function to call). It loads the
+    model with its environment, so ``--n-envs`` above 1 is refused first: the package's models take one."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("-n", "--n-timesteps")  # so that abbreviations resolve as in the zoo's parser
+    n_envs = parser.parse_known_args(sys.argv[1:])[0].n_envs
+    if n_envs != 1:
+        raise SystemExit(f"record_video --n-envs {n_envs}: the package's models load with one environment: pass 1")
     runpy.run_module("rl_zoo3.record_video", run_name="__main__")
 
 

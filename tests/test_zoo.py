@@ -11,6 +11,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from unittest import mock
 
 import gymnasium as gym
 import numpy as np
@@ -18,11 +19,12 @@ import optuna
 import pytest
 import yaml
 from optuna.trial import TrialState
+from rl_zoo3.exp_manager import ExperimentManager
 
 from sb3_dasp import ALGORITHMS, DASP
 from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
 from sb3_dasp.presets import apply_preset, preset
-from sb3_dasp.zoo import HYPERPARAMS_DIR, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main
+from sb3_dasp.zoo import HYPERPARAMS_DIR, PRESET_ALGOS, SAMPLERS, OfflineExperimentManager, main, sampling_around
 from tests.helpers import HOPPER_REFS, collect
 
 #: The zoo configuration of each algorithm (dasp has a second one, for the perturbed benchmarks).
@@ -219,6 +221,40 @@ def test_every_sampler_gives_arguments_its_algorithm_takes(algo: str, tmp_path: 
             params = SAMPLERS[algo](study.ask(), 3, 1, {})
             model = ALGORITHMS[algo]("MlpPolicy", dataset=dataset, batch_size=16, **params)
             assert all(getattr(model, name) == value for name, value in params.items() if name != "learning_rate")
+
+
+def test_samplers_leave_out_what_has_no_effect_in_the_configuration(tmp_path: Path) -> None:
+    """No OOD weight where the uncertainty weight is 0 (halfcheetah), no tau with the authors' model (refused)."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    assert {"q_ood_reg", "dasp_tau"} <= set(SAMPLERS["dasp"](study.ask(), 3, 1, {}))
+    halfcheetah = {**preset("halfcheetah-medium"), "policy_kwargs": {"dasp_model": "authors"}}
+    with sampling_around(halfcheetah):
+        params = SAMPLERS["dasp"](study.ask(), 3, 1, {})
+        assert "q_ood_reg" not in SAMPLERS["rorl"](study.ask(), 3, 1, {})
+    assert not {"q_ood_reg", "dasp_tau"} & set(params) and {"dasp_alpha", "policy_smooth_reg"} <= set(params)
+    with datasets_in(tmp_path):  # the samples build the authors' model, which a numeric tau would not
+        dataset = collect("Hopper-v5", "test/hopper/sampled-v0", n_steps=100)
+        kwargs = {**halfcheetah, **params, "policy_kwargs": {"dasp_model": "authors", "dasp_hidden_dim": 8}}
+        ALGORITHMS["dasp"]("MlpPolicy", dataset=dataset, batch_size=16, **kwargs)
+    experiment = manager(tmp_path)  # the manager samples every trial around its configuration
+    experiment._hyperparams = halfcheetah
+
+    def zoo_objective(self: ExperimentManager, trial: optuna.Trial) -> float:  # the zoo's samples its trial first
+        return float("dasp_tau" in SAMPLERS["dasp"](trial, 3, 1, {}))
+
+    with mock.patch.object(ExperimentManager, "objective", zoo_objective):
+        assert experiment.objective(study.ask()) == 0.0
+
+
+def test_env_wrappers_are_warned_about(tmp_path: Path) -> None:
+    hyperparams = {"dataset": "test/hopper/refs-v0", "n_timesteps": 10, "env_wrapper": "gymnasium.wrappers.ClipReward"}
+    with pytest.warns(UserWarning, match=r"env_wrapper='gymnasium.wrappers.ClipReward': the zoo evaluates DASP"):
+        manager(tmp_path)._preprocess_hyperparams(dict(hyperparams))
+
+
+def test_record_video_refuses_several_envs() -> None:
+    with pytest.raises(SystemExit, match="record_video --n-envs 2: the package's models load with one environment"):
+        main(["record_video", "--algo", "dasp", "--env", "Hopper-v5", "--n-envs", "2", "-n", "10"])
 
 
 def test_online_only_keys_are_dropped(tmp_path: Path) -> None:
