@@ -6,6 +6,7 @@ datasets may carry D4RL's (v2) references, which are close to, not identical wit
 """
 
 import os
+import warnings
 from typing import Any, TypeAlias
 
 import gymnasium as gym
@@ -18,6 +19,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_dasp.common.atomic import atomic_save
+from sb3_dasp.common.saving import read_saved_data
 from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.datasets.references import check_reference_scores
@@ -169,8 +171,9 @@ class NormalizedEvalCallback(EvalCallback):
     :param verbose: 0 for no output, 1 for the evaluation results.
     :param warn: Passed to ``evaluate_policy`` (warns when ``eval_env`` is not wrapped in ``Monitor``).
     :param eval_seed: When set, ``eval_env`` is reseeded with ``eval_seed + num_timesteps`` before each
-        evaluation, so that an evaluation's episodes depend on its step only: a run stopped and continued
-        (:meth:`load_evaluations`) evaluates as the same run left alone. None: the env's streams go on from one
+        evaluation, so that an evaluation's episodes depend on its step only (with deterministic actions: sampled
+        ones also draw from torch's global stream): a run stopped and continued (:meth:`load_evaluations`)
+        evaluates as the same run left alone. None: the env's streams go on from one
         evaluation to the next, as with ``EvalCallback``.
     :param overwrite: Replace the ``evaluations.npz``, ``best_model.zip`` and ``last_model.zip`` of an earlier run
         found in ``log_path`` or ``best_model_save_path`` (without it they are refused when training starts, unless
@@ -245,6 +248,11 @@ class NormalizedEvalCallback(EvalCallback):
         it stopped: those of ``path`` up to step ``until`` (the step of the saved model that is continued; a later
         one, written before the run stopped, is dropped and made again).
 
+        The normalised scores are computed from the returns when the file has none and this callback has
+        reference scores, so that every row of ``evaluations.npz`` has one. ``best_model.zip`` stays as it is:
+        when it is the model of a dropped evaluation, a warning says so (it stays until an evaluation beats the
+        best one kept).
+
         :param path: the stopped run's ``evaluations.npz``
         :param until: the step the continued model starts from
         """
@@ -255,20 +263,48 @@ class NormalizedEvalCallback(EvalCallback):
                 raise ValueError(
                     f"{path} holds no {', '.join(missing)}: give the evaluations.npz an EvalCallback wrote"
                 )
+            n_rows = len(saved["timesteps"])
+            uneven = [key for key in ("normalized_results", "successes") if key in saved and len(saved[key]) != n_rows]
+            if uneven:  # SB3 writes success rows only for evaluations that report them: they cannot be matched up
+                raise ValueError(
+                    f"{path}: {', '.join(uneven)} has not one row per evaluation ({n_rows}): continue it with "
+                    "another callback's log_path, or start the run again"
+                )
             keep = saved["timesteps"] <= until
             self.evaluations_timesteps = saved["timesteps"][keep].tolist()
             self.evaluations_results = saved["results"][keep].tolist()
             self.evaluations_length = saved["ep_lengths"][keep].tolist()
             if "normalized_results" in saved:
                 self.evaluations_normalized = saved["normalized_results"][keep].tolist()
+            elif self.references is not None:
+                self.evaluations_normalized = [
+                    normalized_score(returns, None, *self.references).tolist() for returns in self.evaluations_results
+                ]
             if "successes" in saved:
                 self.evaluations_successes = saved["successes"][keep].tolist()
+        self._warn_of_a_dropped_best_model(until)
         if self.evaluations_results:
             self.best_mean_reward = max(float(np.mean(returns)) for returns in self.evaluations_results)
             self.last_mean_reward = float(np.mean(self.evaluations_results[-1]))
         if self.evaluations_normalized:
             self.last_normalized_score = float(np.mean(self.evaluations_normalized[-1]))
         self._continues = True
+
+    def _warn_of_a_dropped_best_model(self, until: int) -> None:
+        """Warn when ``best_model.zip`` is the model of a step after ``until``, whose evaluation is dropped.
+
+        :param until: the step the continued model starts from
+        """
+        if self.best_model_save_path is None:
+            return
+        best = os.path.join(self.best_model_save_path, "best_model.zip")
+        step = read_saved_data(best).get("num_timesteps") if os.path.exists(best) else None
+        if isinstance(step, int) and step > until:
+            warnings.warn(
+                f"{best} is the model of step {step}, whose evaluation is dropped (after until={until}): it stays "
+                "until an evaluation beats the best one kept",
+                stacklevel=2,
+            )
 
     def _on_step(self) -> bool:
         # EvalCallback records and dumps the logger inside its _on_step, so the normalised score must be recorded

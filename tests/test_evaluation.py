@@ -139,6 +139,7 @@ def test_evaluate_normalized_without_references_and_warn():
         refs = dict(ref_min_score=REF_MIN, ref_max_score=REF_MAX)
         result = evaluate_normalized(ConstantModel(), pendulum(), **refs, warn=False)
     assert result["normalized_scores"].shape == (10,)
+    np.testing.assert_allclose(result["normalized_scores"], normalized_score(result["returns"], None, REF_MIN, REF_MAX))
 
 
 def tiny_sac() -> SAC:
@@ -212,7 +213,9 @@ def test_callback_best_by_mean_reward_last_at_every_eval(tmp_path, monkeypatch, 
     callback.init_callback(model)
     for _ in range(3):
         assert callback.on_step()
-    assert len(after_eval) == 3 and capsys.readouterr().out.count("New best mean reward!") == 2
+    out = capsys.readouterr().out
+    assert len(after_eval) == 3 and out.count("New best mean reward!") == 2
+    assert out.count("Eval num_timesteps=") == 3 and "Normalized score: 80.00 +/- 0.00" in out  # -3 on -11..-1
     assert all((p["render"], p["deterministic"], p["warn"]) == (True, False, False) for p in passed)
     assert saved == ["last_model.zip", "best_model.zip", "last_model.zip", "best_model.zip", "last_model.zip"]
     assert sorted(os.listdir(tmp_path)) == ["best_model.zip", "last_model.zip"]  # no temporary file left
@@ -259,6 +262,31 @@ def test_seeded_evaluations_and_a_continued_run(datasets, tmp_path):
     evaluate_at(unseeded, [2, 4])
     assert unseeded.evaluations_results[0] == expected["results"][0].tolist()
     assert unseeded.evaluations_results[1] != expected["results"][1].tolist()
+
+
+def test_continuing_fills_the_normalised_scores_refuses_uneven_rows_and_warns_of_a_dropped_best_model(tmp_path):
+    model = tiny_sac()
+    model.set_logger(configure(None, []))
+    returns = [[-400.0, -500.0], [-300.0, -200.0], [-150.0, -100.0]]
+    np.savez(tmp_path / "plain.npz", timesteps=[2, 4, 6], results=returns, ep_lengths=np.full((3, 2), 5))
+    kwargs = dict(ref_min_score=REF_MIN, ref_max_score=REF_MAX, n_eval_episodes=1, eval_freq=1, verbose=0)
+    continued = NormalizedEvalCallback(Monitor(pendulum()), log_path=str(tmp_path / "run"), **kwargs)
+    continued.load_evaluations(str(tmp_path / "plain.npz"), until=4)  # written without reference scores
+    expected = [normalized_score(row, None, REF_MIN, REF_MAX).tolist() for row in returns[:2]]
+    assert continued.evaluations_normalized == expected and continued.last_normalized_score == np.mean(expected[1])
+    np.savez(tmp_path / "uneven.npz", timesteps=[2, 4, 6], results=returns, ep_lengths=np.full((3, 2), 5),
+             successes=[[True, False]])  # fmt: skip
+    with pytest.raises(ValueError, match=r"uneven.npz: successes has not one row per evaluation \(3\)"):
+        continued.load_evaluations(str(tmp_path / "uneven.npz"), until=4)
+    model.num_timesteps = 6  # the stopped run saved its best model at step 6, an evaluation that is dropped
+    (tmp_path / "best").mkdir()
+    model.save(tmp_path / "best" / "best_model.zip")
+    with_best = NormalizedEvalCallback(Monitor(pendulum()), best_model_save_path=str(tmp_path / "best"), **kwargs)
+    with pytest.warns(UserWarning, match=r"best_model.zip is the model of step 6, whose evaluation is dropped"):
+        with_best.load_evaluations(str(tmp_path / "plain.npz"), until=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with_best.load_evaluations(str(tmp_path / "plain.npz"), until=6)  # its evaluation kept: nothing to say
 
 
 def test_callback_without_references_logs_returns_only(tmp_path):
