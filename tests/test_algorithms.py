@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import SAC
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -174,13 +174,48 @@ def test_a_seed_set_after_load_replaces_the_saved_streams(hopper_dataset, tmp_pa
     model.learn(5)
     model.save(tmp_path / "model")
     runs = {}
-    for name, seed in (("saved", None), ("seed 7", 7), ("seed 7 again", 7)):
-        loaded = RORL.load(tmp_path / "model", dataset=hopper_dataset)
-        if seed is not None:
-            loaded.set_random_seed(seed)
+    for name, seed in (("saved", None), ("none", None), ("seed 7", 7), ("seed 7 again", 7), ("load seed 7", 7)):
+        if name == "load seed 7":  # load(seed=...) seeds as set_random_seed does
+            loaded = RORL.load(tmp_path / "model", dataset=hopper_dataset, seed=seed)
+        else:
+            loaded = RORL.load(tmp_path / "model", dataset=hopper_dataset)
+            if name != "saved":
+                loaded.set_random_seed(seed)  # None: no seeding, the zip's streams stay
         loaded.learn(5, reset_num_timesteps=False)
         runs[name] = flat_params(loaded.policy)
     assert th.equal(runs["seed 7"], runs["seed 7 again"]) and not th.equal(runs["seed 7"], runs["saved"])
+    assert th.equal(runs["load seed 7"], runs["seed 7"]) and th.equal(runs["none"], runs["saved"])
+
+
+def test_a_loaded_model_saved_again_keeps_the_streams_it_was_saved_with(hopper_dataset, tmp_path):
+    model = make(RORL, hopper_dataset)
+    model.learn(5)
+    model.save(tmp_path / "first")
+    model.learn(5, reset_num_timesteps=False)  # the run left alone
+    loaded = RORL.load(tmp_path / "first", dataset=hopper_dataset)
+    loaded.save(tmp_path / "again")  # not trained since it was loaded: the first zip's streams are still its own
+    again = RORL.load(tmp_path / "again", dataset=hopper_dataset)
+    for continued in (loaded, again):
+        continued.learn(5, reset_num_timesteps=False)
+        assert th.equal(flat_params(continued.policy), flat_params(model.policy))
+
+
+@pytest.mark.parametrize(
+    ("callback", "match"),
+    [
+        (lambda path: CheckpointCallback(5, str(path), save_replay_buffer=True), r"save_replay_buffer=True\): SACN"),
+        (lambda path: StopTrainingOnMaxEpisodes(3), "StopTrainingOnMaxEpisodes: SACN trains offline"),
+        (  # inside an evaluation's callback, too
+            lambda path: [EvalCallback(gym.make("Hopper-v5"), callback_after_eval=StopTrainingOnMaxEpisodes(3))],
+            "StopTrainingOnMaxEpisodes",
+        ),
+    ],
+)
+def test_callbacks_that_need_rollouts_are_refused_before_the_first_step(hopper_dataset, tmp_path, callback, match):
+    model = make(SACN, hopper_dataset)
+    with pytest.raises(ValueError, match=match):
+        model.learn(10, callback=callback(tmp_path))
+    assert model.num_timesteps == 0 and not any(tmp_path.iterdir())
 
 
 @algos

@@ -227,6 +227,10 @@ def test_the_env_must_be_the_datasets_by_id(hopper_dataset, tmp_path):
     with pytest.raises(ValueError, match="The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5'"):
         model.set_dataset(cheetah)
     assert model.replay_buffer is None
+    on_cheetah = SACN("MlpPolicy", dataset=cheetah, **SMALL)  # and set_env, once the model has its dataset
+    with pytest.raises(ValueError, match="The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5'"):
+        on_cheetah.set_env(gym.make("Walker2d-v5"))
+    on_cheetah.set_env(gym.make("HalfCheetah-v5"))
 
 
 @pytest.mark.parametrize("out_features", [1, 4])  # the broadcast product and the matmul input gradient

@@ -29,7 +29,12 @@ from sb3_dasp.common.policies import (
 )
 from sb3_dasp.common.precision import check_device, check_precision, resolve_precision
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
-from sb3_dasp.common.settings import BUILT_SETTINGS, check_load_settings, unknown_settings_message
+from sb3_dasp.common.settings import (
+    BUILT_SETTINGS,
+    check_load_settings,
+    check_offline_callbacks,
+    unknown_settings_message,
+)
 from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.common.validation import check_bool, check_ent_coef, check_number
 from sb3_dasp.datasets.loading import (
@@ -214,20 +219,28 @@ class OfflineSAC(SAC):
                 "without VecNormalize and use normalize_observations=True (the dataset's statistics)"
             )
 
-    def _env_id(self) -> str | None:
-        """The id of the model's env (None without an env, or for an env made without an id)."""
-        if self.env is None:
+    def _env_id(self, env: GymEnv | None = None) -> str | None:
+        """The id of an env (None without an env, or for an env made without an id).
+
+        :param env: the env (None: the model's)
+        :return: its id
+        """
+        env = self.env if env is None else env
+        if env is None:
             return None
-        spec = self.env.get_attr("spec", [0])[0]
+        spec = env.get_attr("spec", [0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
         return None if spec is None else spec.id
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        """Set the env (the spaces are checked against the model's, as in SB3); one env, without VecNormalize.
+        """Set the env (the spaces are checked against the model's, as in SB3, and the env's id against the dataset's,
+        when the model has its dataset); one env, without VecNormalize.
 
         :param env: the environment
         :param force_reset: reset the env before training
         """
         self._check_env(env)
+        if getattr(self, "_dataset", None) is not None:
+            check_env_id_matches(self._dataset, self._env_id(env))
         super().set_env(env, force_reset)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
@@ -255,10 +268,11 @@ class OfflineSAC(SAC):
         """Seed the random streams (SB3's ``set_random_seed``); after ``load``, a continued ``learn`` then draws
         from this seed instead of the streams saved in the zip.
 
-        :param seed: the seed (None: no seeding)
+        :param seed: the seed (None: no seeding, and a loaded model keeps the zip's streams)
         """
         super().set_random_seed(seed)
-        self._random_states = None
+        if seed is not None:
+            self._random_states = None
 
     def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
         if policy_name not in self.policy_aliases:
@@ -343,7 +357,8 @@ class OfflineSAC(SAC):
         :param dataset: a Minari dataset id or ``MinariDataset`` to continue training on (None: predict only)
         :param download: download a dataset id that is not stored locally
         :param kwargs: settings to change on load, checked as the constructor checks them (not those of
-            :data:`~sb3_dasp.common.settings.BUILT_SETTINGS`, which the saved networks fix)
+            :data:`~sb3_dasp.common.settings.BUILT_SETTINGS`, which the saved networks fix); a ``seed`` seeds the
+            random streams a continued ``learn`` draws from, instead of the zip's
         :return: the model
         """
         check_device(device)
@@ -367,6 +382,8 @@ class OfflineSAC(SAC):
         if kwargs:  # again on the loaded model, whose objects (the policy's settings, ...) are now loaded
             loaded = {key: value for key, value in vars(model).items() if key not in replaced and key not in kwargs}
             check_load_settings(cls, OfflineSAC, loaded, kwargs)
+        if kwargs.get("seed") is not None:  # a seed asked for replaces the zip's streams, as set_random_seed does
+            model.set_random_seed(kwargs["seed"])
         if dataset is not None:
             model.set_dataset(dataset, download=download)
         return model
@@ -412,11 +429,12 @@ class OfflineSAC(SAC):
                 f"Not saving {path}: the parameters {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} hold NaN or "
                 "inf (training diverged; see the error learn() raised)"
             )
-        self._random_states = random_states(self.device)
+        pending = self._random_states  # a loaded model not trained since: the zip's streams are still its own
+        self._random_states = random_states(self.device) if pending is None else pending
         try:
             atomic_save(path, lambda file: super(OfflineSAC, self).save(file, exclude, include), default_suffix="zip")
         finally:
-            self._random_states = None
+            self._random_states = pending
 
     def learn(
         self: SelfOfflineSAC,
@@ -433,7 +451,8 @@ class OfflineSAC(SAC):
         ``CheckpointCallback``, ...), the progress bar and the logger work as with online SAC. A callback's
         ``on_step`` runs after each gradient step; there are no rollouts, so ``on_rollout_start`` and
         ``on_rollout_end`` are never called and the callback's locals hold no ``dones`` or ``infos``: callbacks that
-        count episodes (``StopTrainingOnMaxEpisodes``) have none to count. ``time/fps`` counts the gradient steps
+        count episodes (``StopTrainingOnMaxEpisodes``) and ``CheckpointCallback(save_replay_buffer=True)`` are
+        refused before the first step. ``time/fps`` counts the gradient steps
         from the first one, after the DASP model's pretraining.
 
         A saved model holds the random streams of the moment it was saved (torch's and NumPy's). A loaded one that
@@ -463,6 +482,7 @@ class OfflineSAC(SAC):
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
+        check_offline_callbacks(callback, type(self).__name__)
         if self._random_states is not None and not reset_num_timesteps:
             set_random_states(self._random_states)
         self._random_states = None  # only the first learn() after load() continues the saved streams

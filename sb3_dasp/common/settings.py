@@ -5,8 +5,16 @@ from __future__ import annotations
 
 import difflib
 import inspect
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
+
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    EventCallback,
+    StopTrainingOnMaxEpisodes,
+)
 
 #: Settings that shape the networks or their inputs when the model is built: ``load`` refuses other values.
 BUILT_SETTINGS = ("n_critics", "normalize_observations")
@@ -127,3 +135,38 @@ def check_load_settings(cls: type, base: type, settings: dict[str, Any], changes
     except ValueError:
         return
     construct({**settings, **changes})
+
+
+def _nested_callbacks(callback: BaseCallback | None) -> Iterator[BaseCallback]:
+    """A callback and every callback inside it: a ``CallbackList``'s, an ``EventCallback``'s (``EvalCallback``'s
+    ``callback_after_eval``) and ``EvalCallback``'s ``callback_on_new_best``."""
+    if callback is None:
+        return
+    yield callback
+    if isinstance(callback, CallbackList):
+        for child in callback.callbacks:
+            yield from _nested_callbacks(child)
+    if isinstance(callback, EventCallback):
+        yield from _nested_callbacks(callback.callback)
+    yield from _nested_callbacks(getattr(callback, "callback_on_new_best", None))
+
+
+def check_offline_callbacks(callback: BaseCallback, name: str) -> None:
+    """Refuse, before the first gradient step, the SB3 callbacks that need what offline training has none of: a
+    replay buffer to save, or episodes to count.
+
+    :param callback: ``learn()``'s callback, as ``_setup_learn`` made it
+    :param name: the algorithm's name, for the message
+    :raises ValueError: naming the callback and the fix
+    """
+    for child in _nested_callbacks(callback):
+        if isinstance(child, CheckpointCallback) and child.save_replay_buffer:
+            raise ValueError(
+                f"CheckpointCallback(save_replay_buffer=True): {name} trains on its dataset, which the zip names "
+                "(dataset_id), and keeps no replay buffer: pass save_replay_buffer=False"
+            )
+        if isinstance(child, StopTrainingOnMaxEpisodes):
+            raise ValueError(
+                f"StopTrainingOnMaxEpisodes: {name} trains offline and runs no episodes to count: bound learn()'s "
+                "total_timesteps (gradient steps) instead"
+            )
