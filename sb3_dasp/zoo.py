@@ -361,15 +361,22 @@ def _check_budget(args: list[str]) -> None:
         raise SystemExit(f"-n {budget}: the number of gradient steps must be positive (or left out for the YAML's)")
 
 
-def record_video() -> None:
-    """rl-zoo3's ``record_video``, whose code runs as a script (the module has no function to call). It loads the
-    model with its environment, so ``--n-envs`` above 1 is refused first: the package's models take one."""
-    parser = argparse.ArgumentParser(add_help=False)
+def _check_video_envs(args: list[str]) -> None:
+    """Refuse ``record_video --n-envs`` above 1: it loads the model with its environment, and the package's models
+    take one. The option is parsed as the zoo parses it (beside ``-n``, so that abbreviations resolve alike).
+
+    :param args: the command's arguments
+    """
+    parser = argparse.ArgumentParser(prog="python -m sb3_dasp.zoo record_video", add_help=False)
     parser.add_argument("--n-envs", type=int, default=1)
-    parser.add_argument("-n", "--n-timesteps")  # so that abbreviations resolve as in the zoo's parser
-    n_envs = parser.parse_known_args(sys.argv[1:])[0].n_envs
+    parser.add_argument("-n", "--n-timesteps")
+    n_envs = parser.parse_known_args(args)[0].n_envs
     if n_envs != 1:
         raise SystemExit(f"record_video --n-envs {n_envs}: the package's models load with one environment: pass 1")
+
+
+def record_video() -> None:
+    """rl-zoo3's ``record_video``, whose code runs as a script (the module has no function to call)."""
     runpy.run_module("rl_zoo3.record_video", run_name="__main__")
 
 
@@ -389,6 +396,8 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"usage: python -m sb3_dasp.zoo {{{','.join(COMMANDS)}}} [rl-zoo3 arguments, see --help]")
     if argv[0] == "train":
         _check_budget(argv[1:])
+    if argv[0] == "record_video":
+        _check_video_envs(argv[1:])
     register()
     sys.argv = [f"{sys.argv[0]} {argv[0]}", *argv[1:]]
     COMMANDS[argv[0]]()

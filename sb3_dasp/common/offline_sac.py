@@ -239,7 +239,7 @@ class OfflineSAC(SAC):
         :param force_reset: reset the env before training
         """
         self._check_env(env)
-        if getattr(self, "_dataset", None) is not None:
+        if self._dataset is not None:
             check_env_id_matches(self._dataset, self._env_id(env))
         super().set_env(env, force_reset)
 
