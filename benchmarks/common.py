@@ -5,7 +5,10 @@ the command with every option spelled out) and a Hopper-sized random dataset wri
 A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is ``sacn``,
 ``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>``, ``-res``,
 ``-authors``, ``-norm`` and ``-ainit`` in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished cell of a
-grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`.
+grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`. A name fixes what the
+package's defaults may change: ``dasp`` is the paper's DASP model with its latent forward model (``-res``: the
+residual one) at the authors' lambda (``-a<alpha>``: another weight), so the package's default DASP is
+``dasp-a1-res``.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import torch as th
 
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.offline_sac import OfflineSAC
-from sb3_dasp.presets import PRESET_ALGOS, PRESET_NAMES, preset
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, PRESET_ALGOS, PRESET_NAMES, preset
 
 #: Observation and action sizes of Hopper-v5, those of :func:`hopper_sized_dataset`.
 OBS_DIM, ACT_DIM = 11, 3
@@ -95,11 +98,15 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
     kwargs: dict[str, Any] = preset(preset_name(dataset_id, bool(match["oos"])), algo) if uses_preset else {}
     if match["alpha"]:
         kwargs["dasp_alpha"] = float(match["alpha"])
+    elif kwargs.get("dasp_alpha", 0.0) is None:  # a name means the authors' lambda whatever the DASP model
+        kwargs["dasp_alpha"] = AUTHORS_DASP_LAMBDA
     if match["k"]:
         kwargs["num_samples"] = int(match["k"])
     if match["norm"]:
         kwargs["normalize_observations"] = True
-    policy_kwargs: dict[str, Any] = {"dasp_forward_model": "residual"} if match["res"] else {}
+    policy_kwargs: dict[str, Any] = {}
+    if algo == "dasp" and not match["authors"]:  # the paper's model, latent unless -res whatever the default
+        policy_kwargs["dasp_forward_model"] = "residual" if match["res"] else "latent"
     if match["authors"]:  # as their code trains it: on raw states, which its weight of 10 was set for
         policy_kwargs.update(dasp_model="authors", dasp_normalize_states=False)
     if match["init"]:

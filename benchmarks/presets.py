@@ -14,9 +14,14 @@ ALPHA_STUDY = (0.01, 0.05, 0.1, 0.5, 3.0, 10.0, 100.0)
 #: The baseline configurations every preset compares DASP with (``td3bc`` needs the ``anchors`` extra).
 BASELINES = ("rorl", "sacn", "td3bc")
 
+#: The package's default DASP as a configuration name: the paper's model with the residual forward model at its own
+#: weight (``sb3_dasp.dasp.dasp.DASP_ALPHAS``); a name keeps its meaning when the defaults change, so it is spelled
+#: out (``benchmarks.common``).
+DASP_CONFIG = "dasp-a1-res"
+
 #: The configurations of a preset that names none, and of ``benchmarks/run.py`` without ``--preset``: DASP and
 #: the baselines.
-DEFAULT_CONFIGS = ("dasp", *BASELINES)
+DEFAULT_CONFIGS = (DASP_CONFIG, *BASELINES)
 
 
 @dataclass
@@ -64,7 +69,7 @@ def make_preset(
     if name == "oos":
         return Preset(
             [_hopper(namespace, "medium")],
-            ["dasp-oos", "rorl-oos", "sacn", "td3bc"],
+            [DASP_CONFIG.replace("dasp", "dasp-oos", 1), "rorl-oos", "sacn", "td3bc"],
             oos=True,
             description="Table 3: OOS-MuJoCo on medium, with the authors' perturbed-benchmark settings",
         )
@@ -77,7 +82,7 @@ def make_preset(
     if name == "alpha":
         return Preset(
             [_hopper(namespace, "medium")],
-            [f"dasp-a{alpha:g}" for alpha in ALPHA_STUDY],
+            [f"dasp-a{alpha:g}-res" for alpha in ALPHA_STUDY],  # the default model's weight
             description="Table 5: DASP weight alpha on medium",
         )
     raise ValueError(f"Unknown preset {name!r}: use one of {PRESETS}")

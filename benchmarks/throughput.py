@@ -232,8 +232,8 @@ def build(
         algo = DASP if config.startswith("dasp") else SACN
     if algo is DASP:
         kwargs.update(preset(PRESET, "dasp"), dasp_pretrain_steps=args.pretrain_steps)
-        if config == "dasp-res":
-            policy_kwargs["dasp_forward_model"] = "residual"
+        if config in ("dasp", "dasp-res"):  # the paper's model, latent unless -res whatever the default
+            policy_kwargs["dasp_forward_model"] = "residual" if config == "dasp-res" else "latent"
         elif config == "dasp-authors":  # trained jointly: its own update is part of every step
             policy_kwargs["dasp_model"] = "authors"
     if num_samples is not None:

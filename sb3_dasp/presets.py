@@ -10,15 +10,18 @@ Names are ``"<env>-<level>"`` (``"hopper-medium-replay"``) and ``"<env>-medium-o
 
     from sb3_dasp.presets import default_dataset, preset
 
-    kwargs = preset("hopper-medium", "dasp")  # every constructor argument, explicit
+    kwargs = preset("hopper-medium", "dasp")  # every constructor argument, explicit (see dasp_alpha below)
     dataset = default_dataset("hopper-medium")  # "mujoco/hopper/medium-v0"
 
 The paper's alpha and sigma (:data:`PAPER_ALPHA`, :data:`PAPER_SIGMA`, :data:`PAPER_OOS_ALPHA`,
 :data:`PAPER_OOS_SIGMA`): the paper's sigma equals the smoothing radii (``policy_smooth_eps`` = ``q_smooth_eps``)
 of the medium datasets in the authors' code, so ``preset(name, sigma=...)`` sets both. The paper's alpha is its
 printed actor weight, while the code that made the tables used lambda = 10 (:data:`AUTHORS_DASP_LAMBDA`) on its
-own density score, a different scale: the presets hold the code's value, and ``preset(name, alpha=...)`` sets
-``dasp_alpha`` to another one, such as the paper's.
+own density score, a different scale. The weight of the actor term belongs to the DASP model's score, so a DASP
+preset leaves it to the model, ``dasp_alpha=None`` (:data:`sb3_dasp.dasp.dasp.DASP_ALPHAS`: the authors' lambda for
+their model, ``policy_kwargs=dict(dasp_model="authors")``, 1 for the default one), and sets 0 where the authors
+turn the term off; the critic term keeps their lambda. ``preset(name, alpha=...)`` sets ``dasp_alpha`` to a number,
+such as the paper's.
 """
 
 import difflib
@@ -187,7 +190,9 @@ def _choice(value: str, valid: tuple[str, ...], what: str) -> str:
 
 def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: float | None = None) -> dict[str, Any]:
     """
-    The constructor arguments of an algorithm for one dataset, every one explicit.
+    The constructor arguments of an algorithm for one dataset, every one explicit but DASP's ``dasp_alpha``, None
+    where the authors' code turns the actor term on: the weight of the DASP model the policy holds (see the module's
+    note).
 
     :param name: preset name, one of :data:`PRESET_NAMES`
     :param algo: ``"rorl"`` or ``"dasp"`` (any case)
@@ -213,7 +218,7 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
     # normalised by the dataset's mean and std, and the radii above are in units of that std
     kwargs["normalize_observations"] = True
     if algo == "dasp":
-        kwargs["dasp_alpha"] = 0.0 if name in _DASP_ACTOR_OFF else AUTHORS_DASP_LAMBDA
+        kwargs["dasp_alpha"] = 0.0 if name in _DASP_ACTOR_OFF else None  # None: the DASP model's weight
         kwargs["dasp_critic_lambda"] = AUTHORS_DASP_LAMBDA
     if alpha is not None:
         if algo != "dasp":

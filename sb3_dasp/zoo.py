@@ -129,9 +129,9 @@ def sample_dasp_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
 ) -> dict[str, Any]:
     """
-    Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100, around the authors' 10, within
-    the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau`` (not with the authors' DASP
-    model, see :func:`sampling_around`).
+    Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100: the default model's 1 and the
+    authors' 10, within the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau`` (not
+    with the authors' DASP model, see :func:`sampling_around`).
 
     :param trial: the Optuna trial
     :param n_actions: number of actions (unused)

@@ -5,9 +5,9 @@ with no network it builds ``local/hopper/medium-v0`` instead (1M transitions, D4
 Hopper-v5 behaviour policy shipped with the package, and says so. It prints the dataset used, the settings, the
 normalised score (D4RL scale) and where the model and a JSON summary were written.
 
-The settings are the authors' hopper-medium preset with K = 2 perturbations per state, the residual forward model
-and ``dasp_alpha=1``: the variant that passes the validity study, at the weight that learned past the data on 1M
-transitions (``benchmarks/RESULTS.md``; the package's default DASP model is chosen by measurement in #17).
+The settings are the authors' hopper-medium preset with K = 2 perturbations per state and the package's default
+DASP model: the paper's with the residual forward model at ``dasp_alpha=1``, the variant that passes the validity
+study, at the weight that learned past the data on 1M transitions (``benchmarks/RESULTS.md``).
 
     python scripts/main_job.py                       # about 29 minutes on 2 CPU cores without AMX
     python scripts/main_job.py --steps 3000000 --num-samples 20   # the authors' budget and K
@@ -26,7 +26,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dasp import DASP
 from sb3_dasp.common.precision import PRECISIONS
-from sb3_dasp.dasp.density import FORWARD_MODELS
+from sb3_dasp.dasp.density import DEFAULT_FORWARD_MODEL, FORWARD_MODELS
 from sb3_dasp.datasets import DatasetNotFoundError, collect, resolve_dataset
 from sb3_dasp.evaluation import evaluate_normalized
 from sb3_dasp.presets import preset
@@ -69,12 +69,15 @@ def main() -> None:
     )
     parser.add_argument(
         "--forward-model",
-        default="residual",
+        default=DEFAULT_FORWARD_MODEL,
         choices=FORWARD_MODELS,
         help="the DASP model's forward model (residual: the one that passes the validity study; latent: the paper's)",
     )
     parser.add_argument(
-        "--alpha", type=float, default=1.0, help="weight of the DASP actor term, dasp_alpha (the preset's: 10)"
+        "--alpha",
+        type=float,
+        default=None,
+        help="weight of the DASP actor term, dasp_alpha (default: the DASP model's, 1 for the residual forward model)",
     )
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
     parser.add_argument("--seed", type=int, default=0)
@@ -86,7 +89,9 @@ def main() -> None:
     start = time.time()
     dataset, source = get_dataset(args.dataset, args.collect, args.seed)
     print(f"Data: {source}")
-    settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples, "dasp_alpha": args.alpha}
+    settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples}
+    if args.alpha is not None:
+        settings["dasp_alpha"] = args.alpha
     model = DASP(
         "MlpPolicy",
         dataset=dataset,
@@ -98,9 +103,9 @@ def main() -> None:
         verbose=0,
     )
     print(
-        f"Training DASP ({PRESET} preset, K={args.num_samples}, dasp_alpha={args.alpha}, {args.forward_model} forward "
-        f"model): {args.pretrain_steps} pretraining + {args.steps} RL gradient steps ({model.resolved_precision}, "
-        f"{th.get_num_threads()} threads)"
+        f"Training DASP ({PRESET} preset, K={args.num_samples}, dasp_alpha={model.dasp_alpha:g}, "
+        f"{args.forward_model} forward model): {args.pretrain_steps} pretraining + {args.steps} RL gradient steps "
+        f"({model.resolved_precision}, {th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
     eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
@@ -109,7 +114,7 @@ def main() -> None:
     summary = {
         "data": source,
         "settings": (
-            f"preset {PRESET} with num_samples={args.num_samples}, dasp_alpha={args.alpha}, "
+            f"preset {PRESET} with num_samples={args.num_samples}, dasp_alpha={model.dasp_alpha:g}, "
             f"dasp_forward_model={args.forward_model!r}"
         ),
         "gradient_steps": args.steps,

@@ -21,7 +21,9 @@ from torch.distributions import Normal, kl_divergence
 from sb3_dasp import DASP
 from sb3_dasp.common.torch_utils import frozen
 from sb3_dasp.dasp.authors_model import AuthorsDASPModel
+from sb3_dasp.dasp.dasp import DASP_ALPHAS
 from sb3_dasp.dasp.density import DASPModel
+from sb3_dasp.presets import preset
 
 TOL = dict(rtol=1e-5, atol=1e-6)
 OBS_DIM, ACTION_DIM, BATCH = 5, 2, 32
@@ -217,10 +219,24 @@ def test_policy_defaults_per_model(point_dataset):
     assert model.optimizer.param_groups[0]["lr"] == 1e-4
     assert authors.pretrain_steps == 0 and authors.finetune
     assert authors.dasp_pretrain_steps is None and authors.dasp_finetune is None  # "the model's default"
+    assert authors.policy.dasp_forward_model == "latent" and authors.dasp_alpha == 10.0  # the authors' lambda
     paper = DASP("MlpPolicy", dataset=point_dataset, n_critics=2)
     assert isinstance(paper.policy.dasp_model, DASPModel) and paper.policy.dasp_model.hidden_dim == 256
     assert paper.policy.dasp_model.optimizer.param_groups[0]["lr"] == 3e-4
     assert paper.pretrain_steps == 100_000 and not paper.finetune
+    # the default: the paper's model with the residual forward model, at its own weight
+    assert paper.policy.dasp_variant == paper.policy.dasp_model.forward_model == "residual"
+    assert paper.dasp_alpha == DASP_ALPHAS["residual"] == 1.0 and paper.dasp_critic_lambda == 10.0
+    latent = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=dict(dasp_forward_model="latent"), n_critics=2)
+    assert latent.policy.dasp_variant == "latent" and latent.dasp_alpha == 10.0
+    # a preset leaves the actor's weight to the model: the authors' settings with their model are their code's
+    hopper = {key: value for key, value in preset("hopper-medium", "dasp").items() if key != "n_critics"}
+    assert DASP("MlpPolicy", dataset=point_dataset, n_critics=2, **hopper).dasp_alpha == 1.0
+    authors_preset = DASP(
+        "MlpPolicy", dataset=point_dataset, n_critics=2, policy_kwargs=dict(dasp_model="authors"), **hopper
+    )
+    assert authors_preset.dasp_alpha == authors_preset.dasp_critic_lambda == 10.0
+    assert DASP("MlpPolicy", dataset=point_dataset, dasp_alpha=0.5, n_critics=2).dasp_alpha == 0.5
     given = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=7, dasp_finetune=False, **TINY)
     assert given.pretrain_steps == 7 and not given.finetune
     kwargs = dict(dasp_model="authors", dasp_hidden_dim=16, dasp_learning_rate=1e-3, dasp_beta=0.5)

@@ -52,8 +52,8 @@ def test_model_sizes():
         DASPModel(11, 3, z_dim=0)
     with pytest.raises(ValueError, match="hidden_dim=2.5 must be an integer >= 1"):
         DASPModel(11, 3, hidden_dim=2.5)
-    assert not hasattr(DASPModel(11, 3), "dynamics_out")
-    assert DASPModel(11, 3, hidden_dim=64, forward_model="residual").dynamics_out.out_features == 11
+    assert not hasattr(DASPModel(11, 3, forward_model="latent"), "dynamics_out")
+    assert DASPModel(11, 3, hidden_dim=64).dynamics_out.out_features == 11  # the default, residual
     with pytest.raises(ValueError, match="forward_model='physics' is not one of"):
         DASPModel(11, 3, forward_model="physics")
 
@@ -61,7 +61,7 @@ def test_model_sizes():
 def test_residual_forward_model_loss():
     th.manual_seed(0)
     obs, actions, next_obs = th.randn(8, 4), th.rand(8, 2) * 2 - 1, th.randn(8, 4)
-    latent, residual = DASPModel(4, 2, hidden_dim=16), DASPModel(4, 2, hidden_dim=16, forward_model="residual")
+    latent, residual = DASPModel(4, 2, hidden_dim=16, forward_model="latent"), DASPModel(4, 2, hidden_dim=16)
     assert th.equal(latent.loss_terms(obs, actions, next_obs).dynamics, th.zeros(8))
     terms = residual.loss_terms(obs, actions, next_obs)
     assert (terms.dynamics > 0).all()

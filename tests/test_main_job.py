@@ -30,6 +30,8 @@ def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
         summaries.append({k: v for k, v in summary.items() if k not in ("minutes", "model")})
     assert summaries[0] == summaries[1]  # same seed: same data, same training, same seeded evaluation
     assert summaries[0]["gradient_steps"] == 30 and summaries[0]["normalized_score"] is not None
+    # the package's default DASP model at its weight
+    assert "dasp_alpha=1, dasp_forward_model='residual'" in summaries[0]["settings"]
 
     again = run_main_job(tmp_path / "a", tmp_path / "minari-a")
     assert again.returncode != 0 and f"{tmp_path / 'a'}.zip exists" in again.stderr

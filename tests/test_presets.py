@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 import yaml
 
+from sb3_dasp.dasp.dasp import DASP_ALPHAS
 from sb3_dasp.presets import (
     PAPER_ALPHA,
     PAPER_OOS_ALPHA,
@@ -209,8 +210,10 @@ def test_dasp_weights_match_the_authors_code(authors_text):
     for name in PRESET_NAMES:
         kwargs = preset(name, "dasp")
         off = name.removesuffix("-oos") == actor_off
-        assert kwargs["dasp_alpha"] == (0.0 if off else weight), name
+        # on: the DASP model's own weight, which is the authors' lambda for their model
+        assert kwargs["dasp_alpha"] == (0.0 if off else None), name
         assert kwargs["dasp_critic_lambda"] == weight, name
+    assert DASP_ALPHAS["authors"] == weight
 
 
 @pytest.mark.parametrize("algo", ["rorl", "dasp"])
@@ -222,6 +225,8 @@ def test_presets_are_fully_explicit_and_fresh(algo):
         assert set(kwargs) == keys, name
         # RORL's published commands (its README) pass --norm_input for every MuJoCo run, attack runs included
         assert kwargs.pop("normalize_observations") is True, name
+        if kwargs.get("dasp_alpha", 0.0) is None:  # the DASP model's weight
+            del kwargs["dasp_alpha"]
         assert all(type(kwargs[key]) is (int if key in INT_KEYS else float) for key in kwargs), kwargs
         kwargs["num_samples"] = -1
         assert preset(name, algo)["num_samples"] > 0

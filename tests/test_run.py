@@ -16,9 +16,12 @@ import pytest
 import torch as th
 
 from benchmarks import common, grid, k_fidelity, load_speed, oos_eval, q_quality, report, run
+from benchmarks.presets import DASP_CONFIG
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.dasp.dasp import DASP_ALPHAS
+from sb3_dasp.dasp.density import DEFAULT_FORWARD_MODEL
 from sb3_dasp.evaluation import NormalizedEvalCallback
-from sb3_dasp.presets import preset
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, preset
 from tests.helpers import HOPPER_REFS, collect
 
 TINY = ["--budget", "40", "--eval-freq", "20", "--eval-episodes", "1", "--n-critics", "2", "--pretrain-steps", "5"]
@@ -322,8 +325,12 @@ def test_oos_table_leaves_out_unperturbed_seeds():
 
 def test_config_algorithm():
     medium, mix = "local/walker2d/medium-v0", "bench/hopper/expert-random70-v0"
-    algo, kwargs = common.config_algorithm("dasp", medium)
-    assert algo is DASP and kwargs == preset("walker2d-medium", "dasp")
+    latent = {"policy_kwargs": {"dasp_forward_model": "latent"}}
+    algo, kwargs = common.config_algorithm("dasp", medium)  # the actor term off, as the authors' walker2d-medium
+    assert algo is DASP and kwargs == {**preset("walker2d-medium", "dasp"), **latent}
+    # a name keeps its meaning when the package's defaults change: the latent model at the authors' lambda
+    hopper = common.config_algorithm("dasp", "local/hopper/medium-v0")[1]
+    assert hopper == {**preset("hopper-medium", "dasp"), "dasp_alpha": AUTHORS_DASP_LAMBDA, **latent}
     assert common.config_algorithm("rorl-oos", medium) == (RORL, preset("walker2d-medium-oos", "rorl"))
     assert common.config_algorithm("rorl", mix) == (RORL, preset("hopper-medium", "rorl"))  # no preset for the mix
     algo, kwargs = common.config_algorithm("dasp-a0.5-k4-res", medium)
@@ -359,7 +366,12 @@ def test_presets():
     args = run.parse_args(["--preset", "sizes", "--namespace", "bench", "--size", "100000"])
     assert args.datasets == [f"bench/hopper/medium-{n}-v0" for n in (20000, 50000, 80000)]
     args = run.parse_args(["--preset", "oos"])
-    assert args.oos and args.datasets == ["local/hopper/medium-v0"] and args.configs[0] == "dasp-oos"
+    assert args.oos and args.datasets == ["local/hopper/medium-v0"] and args.configs[0] == "dasp-oos-a1-res"
+    # the grids' DASP is the package's default: the same arguments as DASP's defaults under the preset
+    algo, kwargs = common.config_algorithm(DASP_CONFIG, "local/hopper/medium-v0")
+    variant = kwargs["policy_kwargs"]["dasp_forward_model"]
+    assert algo is DASP and variant == DEFAULT_FORWARD_MODEL and kwargs["dasp_alpha"] == DASP_ALPHAS[variant]
+    assert {**kwargs, "dasp_alpha": None, "policy_kwargs": {}} == {**preset("hopper-medium"), "policy_kwargs": {}}
     assert len(run.parse_args(["--preset", "alpha"]).configs) == 7
     with pytest.raises(SystemExit):
         run.parse_args(["--datasets", "a", "--budget", "100", "--eval-freq", "30"])

@@ -131,8 +131,9 @@ def test_train(trained: tuple[str, Path]) -> None:
         assert (
             config["num_samples"] == 2 and config["policy_smooth_eps"] == preset("hopper-medium")["policy_smooth_eps"]
         )
-    if algo == "dasp":
-        assert model.policy.dasp_model.is_trained
+    if algo == "dasp":  # the package's default DASP model at its own weight, beside the preset
+        assert model.policy.dasp_model.is_trained and model.policy.dasp_variant == "residual"
+        assert model.dasp_alpha == 1.0 and model.dasp_critic_lambda == 10.0
 
 
 def test_enjoy(workdir: Path, trained: tuple[str, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -42,6 +42,11 @@ class DASPSchedule(NamedTuple):
 #: first step, with no pretraining.
 DASP_SCHEDULES = {"paper": DASPSchedule(100_000, False), "authors": DASPSchedule(0, True)}
 
+#: The default of ``dasp_alpha`` per DASP model (the policy's ``dasp_variant``): the authors' lambda for their model
+#: and for the paper's latent one; 1 for the paper's model with the residual forward model, the default, whose
+#: score has another scale: at 10 its actor term holds the policy at the data's level (``benchmarks/RESULTS.md``).
+DASP_ALPHAS = {"residual": 1.0, "latent": AUTHORS_DASP_LAMBDA, "authors": AUTHORS_DASP_LAMBDA}
+
 
 class DASP(RORL):
     """
@@ -50,9 +55,9 @@ class DASP(RORL):
     The DASP model predicts the consequence s' of an action and scores its data density; its per-sample
     ``penalty(s, a)`` is lower where the data is. The policy's ``dasp_model`` picks it:
 
-    - ``"paper"`` (default, :class:`~sb3_dasp.dasp.density.DASPModel`, a variational dynamics-and-density model):
-      the score is R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in nats per state dimension, the penalty
-      ``max(L, tau)``;
+    - ``"paper"`` (default, :class:`~sb3_dasp.dasp.density.DASPModel`, a variational dynamics-and-density model,
+      with the residual forward model by default, the policy's ``dasp_forward_model``): the score is
+      R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in nats per state dimension, the penalty ``max(L, tau)``;
     - ``"authors"`` (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`, the VAE of the authors' code): the penalty
       is the authors' loss R(s, a) itself, unclipped, and the score -R.
 
@@ -77,8 +82,10 @@ class DASP(RORL):
     :param policy: the policy model (``"MlpPolicy"`` or a :class:`DASPPolicy` subclass)
     :param env: the environment, for evaluation and spaces; None recovers it from the dataset
     :param dataset: a Minari dataset id, a ``MinariDataset``, or None (when loading)
-    :param dasp_alpha: weight of the DASP actor term (the authors' lambda, 10; the paper prints alpha 0.1 / 0.05
-        for a score of another scale, see ``sb3_dasp.presets``)
+    :param dasp_alpha: weight of the DASP actor term; None: the DASP model's own (:data:`DASP_ALPHAS`): 1 for the
+        default, the paper's model with the residual forward model, the authors' lambda of 10 for their model and
+        the paper's latent one (the paper prints alpha 0.1 / 0.05 for a score of another scale, see
+        ``sb3_dasp.presets``)
     :param dasp_critic_lambda: weight of the DASP critic term inside Q smoothing (the authors' lambda, 10; it
         needs ``q_smooth_reg > 0``)
     :param dasp_tau: threshold of the paper's model's score clip f_tau, in nats per state dimension; ``"auto"``
@@ -94,6 +101,7 @@ class DASP(RORL):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     policy: DASPPolicy
+    dasp_alpha: float
 
     def __init__(
         self,
@@ -101,14 +109,15 @@ class DASP(RORL):
         env: GymEnv | str | None = None,
         dataset: str | MinariDataset | None = None,
         *,
-        dasp_alpha: float = AUTHORS_DASP_LAMBDA,
+        dasp_alpha: float | None = None,
         dasp_critic_lambda: float = AUTHORS_DASP_LAMBDA,
         dasp_tau: float | str = "auto",
         dasp_pretrain_steps: int | None = None,
         dasp_finetune: bool | None = None,
         **kwargs: Any,
     ):
-        check_number("dasp_alpha", dasp_alpha, 0.0)
+        if dasp_alpha is not None:
+            check_number("dasp_alpha", dasp_alpha, 0.0)
         check_number("dasp_critic_lambda", dasp_critic_lambda, 0.0)
         check_bool("dasp_finetune", dasp_finetune, allow_none=True)
         if dasp_pretrain_steps is not None:
@@ -131,11 +140,18 @@ class DASP(RORL):
                 f"dasp_critic_lambda={dasp_critic_lambda} weighs the DASP critic term inside Q smoothing, which "
                 "q_smooth_reg=0 turns off: pass dasp_critic_lambda=0 too, or a q_smooth_reg > 0"
             )
-        self.dasp_alpha, self.dasp_critic_lambda = dasp_alpha, dasp_critic_lambda
+        # None until _setup_model, which knows the policy's DASP model, sets that model's weight
+        self.dasp_alpha = dasp_alpha  # type: ignore[assignment]
+        self.dasp_critic_lambda = dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune
         super().__init__(policy, env, dataset, **kwargs)
         if kwargs.get("_init_setup_model", True):  # a loaded model is checked when it learns, its DASP model known
             self._check_dasp_model_trains()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self.dasp_alpha is None:  # the saved parameters hold the weight used
+            self.dasp_alpha = DASP_ALPHAS[self.policy.dasp_variant]
 
     def _check_dasp_model_trains(self) -> None:
         """Refuse DASP terms that would score with a model that is not trained and never will be: neither pretrained

@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 #: The forward models of :class:`DASPModel`.
 FORWARD_MODELS = ("latent", "residual")
+#: The paper's model's forward model by default: the residual one, the variant whose score passes the validity
+#: study (the latent one rates the consequences of random actions nearly as dense as those of the data's).
+DEFAULT_FORWARD_MODEL = "residual"
 #: The DASP models a :class:`~sb3_dasp.dasp.policies.DASPPolicy` can hold: the paper's (:class:`DASPModel`) and the
 #: authors' code's (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`).
 DASP_MODELS = ("paper", "authors")
@@ -274,18 +277,18 @@ class DASPModel(BaseDASPModel):
     ``eq:loss_dasp``) the code is not worth its KL cost on normalised states and the posterior collapses onto the
     prior, which leaves the score blind to actions.
 
-    The forward model that predicts the scored s' is the paper's latent one by default. Its predictions are
-    decoded from a code, so they lie on the data manifold even for actions far from the data, and the density of
-    their consequences is overrated (``benchmarks/validity.py``). ``forward_model="residual"`` predicts
-    s' = s + g(s, a) with a separate MLP g, trained alongside on the squared error, and scores that prediction
-    with the same L_dasp.
+    The forward model that predicts the scored s' is a residual one by default (:data:`DEFAULT_FORWARD_MODEL`):
+    s' = s + g(s, a) with a separate MLP g, trained alongside on the squared error, and scored with the same L_dasp.
+    The paper's latent one (``forward_model="latent"``) decodes its predictions from a code, so they lie on the
+    data manifold even for actions far from the data, and the density of their consequences is overrated
+    (``benchmarks/validity.py``).
 
     :param obs_dim: state size
     :param action_dim: action size
     :param hidden_dim: width of the two hidden layers of each network (the appendix's h_dim)
     :param z_dim: size of the latent code; None picks ``2 * action_dim``, as in the authors' code
-    :param forward_model: ``"latent"`` (the paper: s' = mean of P_phi(s'|z), z ~ q_theta(z|s,a)) or
-        ``"residual"`` (s' = s + g(s, a))
+    :param forward_model: ``"residual"`` (s' = s + g(s, a)) or ``"latent"`` (the paper: s' = mean of
+        P_phi(s'|z), z ~ q_theta(z|s,a))
     """
 
     clipped: ClassVar[bool] = True
@@ -298,7 +301,7 @@ class DASPModel(BaseDASPModel):
         action_dim: int,
         hidden_dim: int = DEFAULT_HIDDEN_DIM,
         z_dim: int | None = None,
-        forward_model: str = "latent",
+        forward_model: str = DEFAULT_FORWARD_MODEL,
     ):
         super().__init__()
         self.obs_dim, self.action_dim, self.hidden_dim = obs_dim, action_dim, hidden_dim

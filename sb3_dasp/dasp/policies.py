@@ -21,7 +21,7 @@ from sb3_dasp.common.policies import (
 )
 from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.authors_model import AUTHORS_BETA, AuthorsDASPModel
-from sb3_dasp.dasp.density import DASP_MODELS, FORWARD_MODELS, BaseDASPModel, DASPModel
+from sb3_dasp.dasp.density import DASP_MODELS, DEFAULT_FORWARD_MODEL, FORWARD_MODELS, BaseDASPModel, DASPModel
 
 #: Width of the DASP model's hidden layers when ``dasp_hidden_dim`` is not given, per ``dasp_model``.
 DEFAULT_HIDDEN_DIM = {"paper": DASPModel.DEFAULT_HIDDEN_DIM, "authors": AuthorsDASPModel.DEFAULT_HIDDEN_DIM}
@@ -63,8 +63,10 @@ class DASPPolicy(OfflineSACPolicy):
     :param dasp_hidden_dim: width of the DASP model's hidden layers (None: 256 for the paper's model, 750 for the
         authors')
     :param dasp_z_dim: size of the DASP model's latent code (None: twice the action size)
-    :param dasp_forward_model: the paper's model's forward model, ``"latent"`` (the paper) or ``"residual"``
-        (see :class:`~sb3_dasp.dasp.density.DASPModel`); the authors' model has its own and takes only ``"latent"``
+    :param dasp_forward_model: the paper's model's forward model, ``"residual"`` or ``"latent"`` (the paper's; see
+        :class:`~sb3_dasp.dasp.density.DASPModel`); None: ``"residual"`` for the paper's model, whose score passes
+        the validity study only with it, and ``"latent"`` for the authors' model, which has its own latent forward
+        model and takes no other
     :param dasp_learning_rate: learning rate of the DASP model (None: 3e-4 for the paper's model, the authors'
         1e-4 for theirs)
     :param dasp_beta: weight of the KL term of the authors' model (None:
@@ -96,19 +98,19 @@ class DASPPolicy(OfflineSACPolicy):
         dasp_model: str = "paper",
         dasp_hidden_dim: int | None = None,
         dasp_z_dim: int | None = None,
-        dasp_forward_model: str = "latent",
+        dasp_forward_model: str | None = None,
         dasp_learning_rate: float | None = None,
         dasp_beta: float | None = None,
         dasp_normalize_states: bool = True,
     ):
         if dasp_model not in DASP_MODELS:
             raise ValueError(f"dasp_model={dasp_model!r} is not one of {DASP_MODELS}")
-        if dasp_forward_model not in FORWARD_MODELS:  # under the name passed (DASPModel checks forward_model)
+        if dasp_forward_model is not None and dasp_forward_model not in FORWARD_MODELS:  # under the name passed
             raise ValueError(f"dasp_forward_model={dasp_forward_model!r} is not one of {FORWARD_MODELS}")
-        if dasp_model == "authors" and dasp_forward_model != "latent":
+        if dasp_model == "authors" and dasp_forward_model not in (None, "latent"):
             raise ValueError(
                 f"dasp_forward_model={dasp_forward_model!r} is for the paper's DASP model: the authors' model "
-                "predicts s' with its own latent forward model (leave dasp_forward_model at 'latent')"
+                "predicts s' with its own latent forward model (leave dasp_forward_model out)"
             )
         if dasp_model == "paper" and dasp_beta is not None:
             raise ValueError(f"dasp_beta={dasp_beta} is the KL weight of the authors' model: pass dasp_model='authors'")
@@ -127,6 +129,8 @@ class DASPPolicy(OfflineSACPolicy):
         self.dasp_model_kind = dasp_model
         self.dasp_hidden_dim = DEFAULT_HIDDEN_DIM[dasp_model] if dasp_hidden_dim is None else dasp_hidden_dim
         self.dasp_z_dim = dasp_z_dim
+        if dasp_forward_model is None:
+            dasp_forward_model = "latent" if dasp_model == "authors" else DEFAULT_FORWARD_MODEL
         self.dasp_forward_model = dasp_forward_model
         self.dasp_learning_rate = (
             DEFAULT_LEARNING_RATE[dasp_model] if dasp_learning_rate is None else dasp_learning_rate
@@ -166,6 +170,12 @@ class DASPPolicy(OfflineSACPolicy):
         self.dasp_model.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.dasp_model.parameters(), lr=self.dasp_learning_rate, **self.optimizer_kwargs
         )
+
+    @property
+    def dasp_variant(self) -> str:
+        """Which of the three DASP models this is: ``"authors"``, or the paper's with its forward model,
+        ``"residual"`` or ``"latent"`` (the keys of :data:`~sb3_dasp.dasp.dasp.DASP_ALPHAS`)."""
+        return "authors" if self.dasp_model_kind == "authors" else self.dasp_forward_model
 
     def _make_dasp_model(self, obs_dim: int, action_dim: int) -> BaseDASPModel:
         """The DASP model that ``dasp_model`` names, with the policy's sizes.

@@ -1,6 +1,9 @@
 # DASP for the perturbed (OOS / attack) MuJoCo benchmarks: the authors' perturbed settings.
 # The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
-# settings, every constructor argument explicit); the other constructor arguments take their defaults.
+# settings, every constructor argument explicit but the DASP actor term's weight, the DASP model's own); the other
+# constructor arguments take their defaults: the DASP model is the paper's with the residual forward model, at
+# dasp_alpha 1. The authors' model at their lambda of 10, as their code trains it:
+#   -params policy_kwargs:"dict(dasp_model='authors', dasp_normalize_states=False)"
 # Pick another dataset's settings with:
 #   -params preset:"'walker2d-medium-oos'"
 # Offline: n_timesteps counts gradient steps (3000 epochs x 1000 in the authors' runs).
