@@ -14,7 +14,7 @@ mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/nvidia-smi.csv" 2>&1
 python3 -c "import torch, stable_baselines3, minari, mujoco; print(torch.__version__, torch.cuda.get_device_name())" \
   || exit 1
-common=(--device cuda --threads 4 --configs sacn rorl dasp --precisions bf16 --num-samples 20 --steps 20 --repeats 3)
+common=(--device cuda --threads 4 --configs sacn rorl dasp-res --precisions bf16 --num-samples 20 --steps 20 --repeats 3)
 timeout 200 python3 -m benchmarks.throughput "${common[@]}" --out "$out/throughput-gpu-eager.jsonl" \
   2>&1 | tee "$out/eager.log"
 timeout 300 python3 -m benchmarks.throughput "${common[@]}" --compile reduce-overhead \

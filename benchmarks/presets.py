@@ -16,7 +16,7 @@ BASELINES = ("rorl", "sacn", "td3bc")
 
 #: The package's default DASP as a configuration name: the paper's model with the residual forward model at its own
 #: weight (``sb3_dasp.dasp.dasp.DASP_ALPHAS``); a name keeps its meaning when the defaults change, so it is spelled
-#: out (``benchmarks.common``).
+#: out (``benchmarks.common``). On walker2d-medium, where the preset turns the actor term off, ``-a1`` turns it on.
 DASP_CONFIG = "dasp-a1-res"
 
 #: The configurations of a preset that names none, and of ``benchmarks/run.py`` without ``--preset``: DASP and

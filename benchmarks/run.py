@@ -1,21 +1,23 @@
 """Benchmark runner: a grid of Minari datasets x configurations x seeds, trained offline at a gradient budget.
 
     python -m benchmarks.run --preset standard --namespace local --budget 10000 --seeds 0 1 2 --workers 2
-    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp rorl sacn td3bc --oos --ray auto
+    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp-a1-res rorl sacn td3bc --oos --ray auto
 
 Configurations: ``sacn``, ``edac``, ``rorl`` and ``dasp`` (the package's algorithms; RORL and DASP with the authors'
 preset of the dataset, ``sb3_dasp.presets``, picked from the dataset id's environment and level), ``rorl-oos`` and
-``dasp-oos`` (the perturbed-benchmark presets), then optional suffixes in this order: ``-a<alpha>`` (DASP's actor
-weight ``dasp_alpha``), ``-k<K>`` (``num_samples``, the perturbations per state), ``-res`` (the DASP model's
-residual forward model), ``-authors`` (the DASP model of the authors' code as they train it,
-``dasp_model="authors"`` on raw states, jointly from the first step: ``--pretrain-steps`` is the paper's model's),
-``-norm`` (SAC-N and EDAC on normalised states, as RORL's presets and its SAC-10 and EDAC commands), ``-ainit`` (the
-authors' initialisation, ``weight_init="authors"``): ``dasp-a10-k4-res-ainit``; and ``td3bc`` (d3rlpy's TD3+BC, the
-``anchors`` extra). A dataset whose level has no preset (the expert/random mixes, the medium subsets) takes its
-environment's medium preset. Every model is scored the same way: SB3's ``evaluate_policy`` on the dataset's
-environment, normalised with the dataset's reference scores, every ``--eval-freq`` gradient steps; the table reports
-the last evaluation, the best one (picked online, which an offline method may not do) only in its own column.
-``--oos`` also evaluates the final model on OOS-MuJoCo, both modes.
+``dasp-oos`` (the perturbed-benchmark presets; ``dasp`` is the paper's DASP model with its latent forward model at
+the authors' lambda of 10, whatever the package's defaults), then optional suffixes in this order: ``-a<alpha>``
+(DASP's actor weight ``dasp_alpha``), ``-k<K>`` (``num_samples``, the perturbations per state), ``-res`` (the DASP
+model's residual forward model; the package's default DASP is ``dasp-a1-res``), ``-authors`` (the DASP model of the
+authors' code as they train it, ``dasp_model="authors"`` on raw states, jointly from the first step:
+``--pretrain-steps`` is the paper's model's), ``-norm`` (SAC-N and EDAC on normalised states, as RORL's presets and
+its SAC-10 and EDAC commands), ``-ainit`` (the authors' initialisation, ``weight_init="authors"``):
+``dasp-a10-k4-res-ainit``; and ``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). A dataset whose level has no
+preset (the expert/random mixes, the medium subsets) takes its environment's medium preset. Every model is scored
+the same way: SB3's ``evaluate_policy`` on the dataset's environment, normalised with the dataset's reference
+scores, every ``--eval-freq`` gradient steps; the table reports the last evaluation, the best one (picked online,
+which an offline method may not do) only in its own column. ``--oos`` also evaluates the final model on OOS-MuJoCo,
+both modes.
 
 A cell (dataset x config x seed) writes ``<out>/cells/<dataset>/<config>/seed<k>/result.json`` atomically when it
 ends (with the models and ``evaluations.npz`` beside it); a cell with that file is skipped, so a run resumes where

@@ -8,8 +8,10 @@ the default on an AMX CPU; fp32), with ``--n-critics`` critics of ``--net-arch``
 - ``sacn``: SAC-N;
 - ``edac``: EDAC with eta 1;
 - ``rorl``: ``preset("hopper-medium", "rorl")``, K = 20 perturbations per state;
-- ``dasp``: ``preset("hopper-medium", "dasp")``, the paper's latent forward model;
-- ``dasp-res``: the same with the residual forward model;
+- ``dasp``: ``preset("hopper-medium", "dasp")``, the paper's latent forward model at the authors' lambda of 10 (as
+  the grids' ``dasp``);
+- ``dasp-res``: the same with the residual forward model (the package's default DASP model; its weight does not
+  change the step's work);
 - ``dasp-authors``: the same with the authors' DASP model (``dasp_model="authors"``), trained on each step's batch,
   on normalised states (the package's default; the grid's ``-authors`` cells feed raw states, as their code: the
   same matmuls, so the same step time).
@@ -87,7 +89,7 @@ from benchmarks.timing import bmm_peak, count_flops, profile_steps, time_check_f
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.precision import resolve_precision
-from sb3_dasp.presets import preset
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, preset
 
 #: The configurations, in the order they run and print.
 CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res", "dasp-authors")
@@ -232,8 +234,9 @@ def build(
         algo = DASP if config.startswith("dasp") else SACN
     if algo is DASP:
         kwargs.update(preset(PRESET, "dasp"), dasp_pretrain_steps=args.pretrain_steps)
-        if config in ("dasp", "dasp-res"):  # the paper's model, latent unless -res whatever the default
+        if config in ("dasp", "dasp-res"):  # as the grids' names: latent unless -res, at the authors' lambda
             policy_kwargs["dasp_forward_model"] = "residual" if config == "dasp-res" else "latent"
+            kwargs["dasp_alpha"] = AUTHORS_DASP_LAMBDA
         elif config == "dasp-authors":  # trained jointly: its own update is part of every step
             policy_kwargs["dasp_model"] = "authors"
     if num_samples is not None:

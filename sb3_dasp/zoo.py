@@ -175,7 +175,7 @@ class OfflineExperimentManager(ExperimentManager):
 
     - a ``preset`` key (rorl and dasp) is replaced by the authors' settings of that dataset
       (:func:`sb3_dasp.presets.apply_preset`); keys given beside it win, and ``config.yml`` records every value
-      beside the preset's name;
+      beside the preset's name (``dasp_alpha: null`` is the DASP model's own weight, which the zip holds);
     - a single environment: ``n_envs`` would divide the zoo's ``eval_freq`` and ``save_freq``, which count
       gradient steps here;
     - the online-only keys of :data:`ONLINE_ONLY_KEYS` are dropped with a warning;

@@ -256,6 +256,24 @@ def test_loaded_model_keeps_dasp_model_and_does_not_pretrain(point_dataset, tmp_
     assert th.equal(dasp_params(model), dasp_params(loaded))
 
 
+def test_default_forward_model_is_named_in_the_zip_and_older_zips_load_as_latent(point_dataset, tmp_path):
+    model = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=20, **TINY)
+    assert model.policy_kwargs["dasp_forward_model"] == "residual"  # saved with the zip, whatever the default
+    model.learn(2)
+    model.save(tmp_path / "residual")
+    assert DASP.load(tmp_path / "residual").policy.dasp_model.forward_model == "residual"
+    # a zip of the code before the residual default holds no forward model: its model was the latent one
+    latent = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=20, **tiny(dasp_forward_model="latent"))
+    latent.learn(2)
+    del latent.policy_kwargs["dasp_forward_model"]
+    latent.save(tmp_path / "old")
+    loaded = DASP.load(tmp_path / "old")
+    assert loaded.policy.dasp_model.forward_model == "latent"
+    assert th.equal(dasp_params(loaded), dasp_params(latent))
+    authors = DASP("MlpPolicy", dataset=point_dataset, policy_kwargs=dict(dasp_model="authors"), n_critics=2)
+    assert "dasp_forward_model" not in authors.policy_kwargs  # the authors' model has only its own
+
+
 def test_alpha_zero_skips_the_dasp_model(point_dataset, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("the DASP model was used")

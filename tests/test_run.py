@@ -16,7 +16,7 @@ import pytest
 import torch as th
 
 from benchmarks import common, grid, k_fidelity, load_speed, oos_eval, q_quality, report, run
-from benchmarks.presets import DASP_CONFIG
+from benchmarks.presets import ALPHA_STUDY, BASELINES, DASP_CONFIG
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.dasp.dasp import DASP_ALPHAS
 from sb3_dasp.dasp.density import DEFAULT_FORWARD_MODEL
@@ -372,7 +372,8 @@ def test_presets():
     variant = kwargs["policy_kwargs"]["dasp_forward_model"]
     assert algo is DASP and variant == DEFAULT_FORWARD_MODEL and kwargs["dasp_alpha"] == DASP_ALPHAS[variant]
     assert {**kwargs, "dasp_alpha": None, "policy_kwargs": {}} == {**preset("hopper-medium"), "policy_kwargs": {}}
-    assert len(run.parse_args(["--preset", "alpha"]).configs) == 7
+    assert run.parse_args(["--preset", "alpha"]).configs == [f"dasp-a{a:g}-res" for a in ALPHA_STUDY]  # the default's
+    assert run.parse_args(["--datasets", "local/hopper/medium-v0"]).configs == [DASP_CONFIG, *BASELINES]
     with pytest.raises(SystemExit):
         run.parse_args(["--datasets", "a", "--budget", "100", "--eval-freq", "30"])
     with pytest.raises(SystemExit):

@@ -21,6 +21,7 @@ from stable_baselines3.common.logger import configure
 from torch.distributions import Normal, kl_divergence
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.dasp.density import FORWARD_MODELS
 from tests.helpers import collect
 
 BATCH = 16
@@ -546,10 +547,11 @@ def pretrained_dasp(hopper, **kwargs):
     return model
 
 
-def test_dasp_actor_term(hopper):
+@pytest.mark.parametrize("forward_model", FORWARD_MODELS)
+def test_dasp_actor_term(hopper, forward_model):
     """dasp_actor: -alpha * mean R(s_hat2, a_hat), R = -max(L, tau), a_hat reparametrised at the smoothing term's
     s_hat, s_hat2 a fresh perturbation; the gradient reaches the actor but neither the DASP model nor the critics."""
-    model = pretrained_dasp(hopper)
+    model = pretrained_dasp(hopper, policy_kwargs=dict(dasp_forward_model=forward_model))
     batch = model._sample_batch(BATCH)
     terms = replay(2, model.compute_actor_loss, batch)
     expected = replay(2, expected_actor_terms, model, batch)
@@ -575,10 +577,11 @@ def test_dasp_actor_term_without_policy_smoothing(hopper):
     th.testing.assert_close(terms["dasp_actor"], expected["dasp_actor"], **TOL)
 
 
-def test_dasp_critic_reference_in_q_smooth(hopper):
+@pytest.mark.parametrize("forward_model", FORWARD_MODELS)
+def test_dasp_critic_reference_in_q_smooth(hopper, forward_model):
     """With DASP the Q-smoothing reference is Q_i(s, a) - lambda * max(L(s_hat, a) - tau, 0), the penalty detached:
     the critics' gradient matches, the DASP model gets none, and the penalty lowers the reference."""
-    model = pretrained_dasp(hopper)
+    model = pretrained_dasp(hopper, policy_kwargs=dict(dasp_forward_model=forward_model))
     batch = model._sample_batch(BATCH)
     terms = replay(4, model.compute_critic_loss, batch)
     expected = replay(4, expected_critic_terms, model, batch)

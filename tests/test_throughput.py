@@ -14,7 +14,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from benchmarks import throughput, timing
 from sb3_dasp import RORL
 from sb3_dasp.common.ensemble import VectorizedCritic
-from sb3_dasp.presets import preset
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, preset
 
 TINY = [
     "--steps", "2", "--repeats", "1", "--warmup", "1", "--threads", "1", "--num-samples", "2", "--n-critics", "2",
@@ -138,3 +138,14 @@ def test_term_switched_off_is_not_computed_and_weight_restored(hopper_dataset):
     forward = sum(2 * 2 * rows * n_in * n_out for n_in, n_out in layers)
     input_grad = sum(2 * 2 * rows * n_in * n_out for n_in, n_out in layers[1:])
     assert full - without == 2 * forward + input_grad
+
+
+def test_dasp_configurations_keep_their_models(hopper_dataset):
+    """``dasp`` and ``dasp-res`` are named as the grids' configurations: the latent and the residual forward model,
+    both at the authors' lambda, whatever the package's defaults."""
+    args = throughput.parse_args(
+        ["--net-arch", "16", "--n-critics", "2", "--batch-size", "16", "--pretrain-steps", "1"]
+    )
+    for config, forward_model in (("dasp", "latent"), ("dasp-res", "residual")):
+        model = throughput.build(config, "fp32", 2, hopper_dataset, args).model
+        assert model.policy.dasp_forward_model == forward_model and model.dasp_alpha == AUTHORS_DASP_LAMBDA

@@ -15,7 +15,7 @@ from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
 from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.dasp.authors_model import AuthorsLossTerms
-from sb3_dasp.dasp.density import DASPLossTerms, DASPModel
+from sb3_dasp.dasp.density import DEFAULT_FORWARD_MODEL, DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
 from sb3_dasp.presets import AUTHORS_DASP_LAMBDA
 from sb3_dasp.rorl.rorl import DEFAULTS as RORL_DEFAULTS
@@ -144,11 +144,18 @@ class DASP(RORL):
         self.dasp_alpha = dasp_alpha  # type: ignore[assignment]
         self.dasp_critic_lambda = dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune
+        policy_kwargs = dict(kwargs.get("policy_kwargs") or {})
+        if policy_kwargs.get("dasp_model", "paper") == "paper":  # named in the zip: see _setup_model
+            policy_kwargs.setdefault("dasp_forward_model", DEFAULT_FORWARD_MODEL)
+        kwargs["policy_kwargs"] = policy_kwargs
         super().__init__(policy, env, dataset, **kwargs)
         if kwargs.get("_init_setup_model", True):  # a loaded model is checked when it learns, its DASP model known
             self._check_dasp_model_trains()
 
     def _setup_model(self) -> None:
+        if self.policy_kwargs.get("dasp_model", "paper") == "paper":
+            # a zip saved before the residual forward model became the default names none: its model is latent
+            self.policy_kwargs = {"dasp_forward_model": "latent", **self.policy_kwargs}
         super()._setup_model()
         if self.dasp_alpha is None:  # the saved parameters hold the weight used
             self.dasp_alpha = DASP_ALPHAS[self.policy.dasp_variant]

@@ -2,7 +2,7 @@
 # The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
 # settings, every constructor argument explicit but the DASP actor term's weight, the DASP model's own); the other
 # constructor arguments take their defaults: the DASP model is the paper's with the residual forward model, at
-# dasp_alpha 1. The authors' model at their lambda of 10, as their code trains it:
+# dasp_alpha 1 (0 on Walker2d-v5, whose preset turns the actor term off). The authors' model at their lambda of 10, as their code trains it:
 #   -params policy_kwargs:"dict(dasp_model='authors', dasp_normalize_states=False)"
 # Pick another dataset's settings with:
 #   -params preset:"'walker2d-medium-oos'"
