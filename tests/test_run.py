@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from benchmarks import common, grid, k_fidelity, load_speed, oos_eval, q_quality, report, run
+from benchmarks import common, data_digest, grid, k_fidelity, load_speed, oos_eval, q_quality, report, run
 from benchmarks.presets import ALPHA_STUDY, BASELINES, DASP_CONFIG
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.dasp.dasp import DASP_ALPHAS
@@ -468,3 +468,14 @@ def test_k_fidelity_measures_without_training(hopper_ids, tmp_path):
     SACN("MlpPolicy", dataset=hopper_ids[0], n_critics=2, seed=0).save(tmp_path / "sacn.zip")
     with pytest.raises(SystemExit):
         k_fidelity.main(["--model", str(tmp_path / "sacn.zip"), "--dataset", hopper_ids[0], "--out", "x.json"])
+
+
+def test_data_digest(hopper_ids, tmp_path):
+    out = tmp_path / "digest.jsonl"
+    first = data_digest.main([hopper_ids[0], "--out", str(out)])
+    assert first["transitions"] == 300 and len(first["sha256"]) == 64
+    assert data_digest.main([hopper_ids[0], "--expect", first["sha256"], "--out", str(out)]) == first  # repeatable
+    assert data_digest.main([hopper_ids[1], "--out", str(out)])["sha256"] != first["sha256"]  # other data
+    assert [json.loads(line)["sha256"] for line in out.read_text().splitlines()][:2] == [first["sha256"]] * 2
+    with pytest.raises(SystemExit, match="not the expected 00: other data"):
+        data_digest.main([hopper_ids[0], "--expect", "00", "--out", str(out)])

@@ -4,6 +4,8 @@
 # session ended it (a finished cell is skipped), so every session runs this same command:
 #   setsid nohup bash benchmarks/results/queue-stop25.sh >> benchmarks/results/queue-stop17.log 2>&1 &
 # from a worktree of the commit (below). What changed against queue-stop23.sh:
+# - the data's digest is checked before any cell goes on (benchmarks/data_digest.py), so that a cell resumed on data
+#   rebuilt on a fresh machine trains on the same data;
 # - #17's K = 20 check of the variant the package now defaults to (the paper's model with the residual forward
 #   model at dasp_alpha 1: dasp-a1-k20-res), 30k steps on the 1M medium data, right after RORL's K = 20 run (each
 #   about 14 hours here); the configuration names mean what they meant (benchmarks/common.py pins them), so the
@@ -26,6 +28,9 @@ me=(--datasets bench1m/hopper/medium-expert-v0 --pretrain-steps 30000 --out $out
 base=(--datasets bench1m/hopper/medium-v0 --pretrain-steps 3000 --out $out/lineage-1m-stop15)
 k20=(--datasets bench1m/hopper/medium-v0 --out $out/lineage-1m-k20)
 decision=(dasp-a1-k2-res dasp-k2-authors)
+# the medium data must be the data the stopped cells trained on (its digest on stop 25's rebuild, 2,608 episodes)
+$py -m benchmarks.data_digest bench1m/hopper/medium-v0 --out $out/data_digest.jsonl \
+  --expect 9d1c25c665feb1f0dadb352d3fee1029455e6f9aadfc329d4812c0bfe13c0394
 analyse() {  # analyse FOLDER TAG CONFIG...: q_quality, OOS at steps 500 and 200, term_scale, on the kept models
   local folder=$1 tag=$2 dataset
   shift 2
@@ -74,6 +79,7 @@ at_step $out/lineage-1m-dasp $out/lineage-1m-stop15 --step 30000 --out $out/line
 analyse $out/lineage-1m-dasp 30k "${decision[@]}"
 # 2. the same on Hopper medium-expert, with RORL beside them
 [ -e /work/data/minari/bench1m/hopper/medium-expert-v0 ] || bash $out/build_me1m-stop17.sh
+$py -m benchmarks.data_digest bench1m/hopper/medium-expert-v0 --out $out/data_digest.jsonl  # compare across rebuilds
 run --budget 30000 --configs dasp-a1-k2-res dasp-k2-authors rorl-k2 --seeds 0 "${me[@]}"
 run --budget 30000 --configs dasp-a1-k2-res dasp-k2-authors --seeds 1 2 "${me[@]}"
 at_step $out/lineage-1m-me --step 30000 --out $out/lineage-1m-me/at_step-30k.md
