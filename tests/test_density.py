@@ -259,6 +259,8 @@ def test_loaded_model_keeps_dasp_model_and_does_not_pretrain(point_dataset, tmp_
 def test_default_forward_model_is_named_in_the_zip_and_older_zips_load_as_latent(point_dataset, tmp_path):
     model = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=20, **TINY)
     assert model.policy_kwargs["dasp_forward_model"] == "residual"  # saved with the zip, whatever the default
+    unnamed = DASP("MlpPolicy", dataset=point_dataset, **tiny(dasp_forward_model=None))
+    assert unnamed.policy_kwargs["dasp_forward_model"] == "residual"
     model.learn(2)
     model.save(tmp_path / "residual")
     assert DASP.load(tmp_path / "residual").policy.dasp_model.forward_model == "residual"

@@ -145,8 +145,8 @@ class DASP(RORL):
         self.dasp_critic_lambda = dasp_critic_lambda
         self.dasp_tau, self.dasp_pretrain_steps, self.dasp_finetune = dasp_tau, dasp_pretrain_steps, dasp_finetune
         policy_kwargs = dict(kwargs.get("policy_kwargs") or {})
-        if policy_kwargs.get("dasp_model", "paper") == "paper":  # named in the zip: see _setup_model
-            policy_kwargs.setdefault("dasp_forward_model", DEFAULT_FORWARD_MODEL)
+        if policy_kwargs.get("dasp_model", "paper") == "paper" and policy_kwargs.get("dasp_forward_model") is None:
+            policy_kwargs["dasp_forward_model"] = DEFAULT_FORWARD_MODEL  # named in the zip: see _setup_model
         kwargs["policy_kwargs"] = policy_kwargs
         super().__init__(policy, env, dataset, **kwargs)
         if kwargs.get("_init_setup_model", True):  # a loaded model is checked when it learns, its DASP model known
