@@ -84,12 +84,18 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
-from benchmarks.common import hopper_sized_dataset, machine_description, minari_datasets_path, spelled_out_command
+from benchmarks.common import (
+    config_algorithm,
+    hopper_sized_dataset,
+    machine_description,
+    minari_datasets_path,
+    spelled_out_command,
+)
 from benchmarks.timing import bmm_peak, count_flops, profile_steps, time_check_finite, time_steps
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.atomic import atomic_append
 from sb3_dasp.common.precision import resolve_precision
-from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, preset
+from sb3_dasp.presets import preset
 
 #: The configurations, in the order they run and print.
 CONFIGS = ("sacn", "edac", "rorl", "dasp", "dasp-res", "dasp-authors")
@@ -232,13 +238,14 @@ def build(
         kwargs.update(preset(PRESET, "rorl"))
     else:
         algo = DASP if config.startswith("dasp") else SACN
-    if algo is DASP:
+    if config in ("dasp", "dasp-res"):  # what the grids' names mean (the preset, the forward model, the weight)
+        named = config_algorithm(config, f"local/{PRESET.replace('-', '/', 1)}-v0")
+        assert named is not None
+        kwargs.update(named[1], dasp_pretrain_steps=args.pretrain_steps)
+        policy_kwargs.update(kwargs.pop("policy_kwargs"))
+    elif config == "dasp-authors":  # trained jointly: its own update is part of every step
         kwargs.update(preset(PRESET, "dasp"), dasp_pretrain_steps=args.pretrain_steps)
-        if config in ("dasp", "dasp-res"):  # as the grids' names: latent unless -res, at the authors' lambda
-            policy_kwargs["dasp_forward_model"] = "residual" if config == "dasp-res" else "latent"
-            kwargs["dasp_alpha"] = AUTHORS_DASP_LAMBDA
-        elif config == "dasp-authors":  # trained jointly: its own update is part of every step
-            policy_kwargs["dasp_model"] = "authors"
+        policy_kwargs["dasp_model"] = "authors"
     if num_samples is not None:
         kwargs["num_samples"] = num_samples
     kwargs.update(n_critics=args.n_critics)
