@@ -117,6 +117,8 @@ def evaluate_normalized(
         ``mean_normalized_score`` and ``std_normalized_score`` (floats; normalised ones ``None`` without references).
     """
     check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
+    check_bool("deterministic", deterministic)
+    check_bool("warn", warn)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     episode_returns, lengths = evaluate_policy(
         model,

@@ -311,6 +311,16 @@ def load_model(path: str | os.PathLike) -> OfflineSAC:
     return model
 
 
+def check_format(format: str) -> None:
+    """Refuse an export format that is not one of :data:`FORMATS`.
+
+    :param format: the format given
+    :raises ValueError: naming it and the formats there are
+    """
+    if format not in FORMATS:
+        raise ValueError(f"Unknown export format {format!r}: expected one of {', '.join(FORMATS)}")
+
+
 def export_metadata(model: OfflineSAC, format: str = "onnx", source: pathlib.Path | None = None) -> dict[str, Any]:
     """The metadata of an export: what the file computes, from which model, with which versions.
 
@@ -319,6 +329,7 @@ def export_metadata(model: OfflineSAC, format: str = "onnx", source: pathlib.Pat
     :param source: the zip the model was loaded from, if any
     :return: a JSON-serialisable dict
     """
+    check_format(format)
     obs_space, action_space = model.observation_space, model.action_space
     assert isinstance(obs_space, spaces.Box) and isinstance(action_space, spaces.Box)  # an exportable model's
     stats = observation_stats(model)
@@ -460,8 +471,7 @@ def export_policy(
     :param force: replace ``out`` and ``out.json`` when they exist
     :return: the metadata written
     """
-    if format not in FORMATS:
-        raise ValueError(f"Unknown export format {format!r}: expected one of {', '.join(FORMATS)}")
+    check_format(format)
     check_bool("force", force)
     if format == "onnx":
         _import_onnx()  # before loading the model

@@ -243,6 +243,9 @@ def test_learn_names_its_tensorboard_run_and_refuses_a_log_interval_below_one(ho
     for bad in (0, 2.5, True, "10"):
         with pytest.raises(ValueError, match=f"log_interval={bad!r} must be an integer >= 1"):
             model.learn(2, log_interval=bad)
+    for name in ("reset_num_timesteps", "progress_bar"):  # "False" would count as true
+        with pytest.raises(ValueError, match=f"{name}='False' must be True or False"):
+            model.learn(2, **{name: "False"})
     with pytest.raises(ValueError, match="download='no' must be True or False"):
         model.set_dataset(hopper_dataset, download="no")
     model.save(tmp_path / "model")
@@ -341,6 +344,11 @@ BAD_COMMON = [
     (dict(policy_kwargs=dict(log_std_bounds=(-5.0, 0.0, 2.0))), "log_std_bounds=(-5.0, 0.0, 2.0) must be two numbers"),
     (dict(policy_kwargs=dict(weight_init="rlkit")), "weight_init='rlkit' is not one of"),
     (dict(policy_kwargs=dict(net_arch=[0])), "net_arch=[0] must be a list of positive layer widths"),
+    (dict(policy_kwargs=[("net_arch", [64])]), "policy_kwargs=[('net_arch', [64])] must be a dict"),
+    (
+        dict(policy_kwargs=dict(features_extractor_class="FlattenExtractor")),
+        "policy_kwargs['features_extractor_class']='FlattenExtractor' must be a class of SB3's BaseFeaturesExtractor",
+    ),
     (dict(policy_kwargs=dict(net_arch=[32.0])), "net_arch=[32.0] must be a list of positive layer widths"),
     (dict(policy_kwargs=dict(net_arch=dict(pi=[8], vf=[8]))), "net_arch={'pi': [8], 'vf': [8]} must be a list"),
     (dict(policy_kwargs=dict(activation_fn="relu")), "activation_fn='relu' must be a torch.nn.Module class"),
@@ -369,6 +377,10 @@ BAD_COMMON = [
 BAD_RORL = [
     (dict(num_samples=0), "num_samples=0"),
     (dict(policy_smooth_eps=-0.1), "policy_smooth_eps=-0.1"),
+    (dict(policy_smooth_reg=-0.1), "policy_smooth_reg=-0.1"),
+    (dict(q_smooth_eps=-0.1), "q_smooth_eps=-0.1"),
+    (dict(q_ood_reg=-0.5), "q_ood_reg=-0.5"),
+    (dict(q_ood_uncertainty_reg=-1.0), "q_ood_uncertainty_reg=-1.0"),
     (dict(q_smooth_reg=-1.0), "q_smooth_reg=-1.0"),
     (dict(q_smooth_tau=1.5), "q_smooth_tau=1.5"),
     (dict(q_ood_eps=float("inf")), "q_ood_eps=inf"),

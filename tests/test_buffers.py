@@ -105,6 +105,18 @@ def test_actions_are_scaled_to_the_tanh_actors_range():
     np.testing.assert_allclose(buffer.actions[:, 0], actions / 4, rtol=1e-6, atol=1e-7)
 
 
+def test_the_buffer_takes_box_spaces_and_a_positive_std_floor(hopper_dataset):
+    with pytest.raises(ValueError, match=r"Discrete\(3\) is no Box space"):
+        OfflineReplayBuffer(10, gym.spaces.Discrete(3), gym.spaces.Box(-1, 1, (1,)))
+    buffer = OfflineReplayBuffer.from_dataset(hopper_dataset)
+    mean, std = buffer.observation_stats(eps=10.0)  # the floor lifts every dimension of this data
+    np.testing.assert_array_equal(std, np.full(11, 10.0, dtype=np.float32))
+    np.testing.assert_allclose(mean, buffer.observations[:, 0].mean(0), rtol=1e-5)
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=f"eps={bad!r} must be a number > 0.0"):
+            buffer.observation_stats(eps=bad)
+
+
 def test_unbounded_actions_are_refused():
     dataset = collect("ToyChainUnbounded-v0", "test/chain/unbounded-v0", lambda obs, rng: rng.normal(size=1))
     with pytest.raises(ValueError, match="test/chain/unbounded-v0' has unbounded actions"):

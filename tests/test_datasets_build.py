@@ -24,6 +24,7 @@ from sb3_dasp.datasets import (
     load_policy,
     mix,
     replay,
+    resolve_dataset,
     subset,
     train_behavior,
 )
@@ -79,6 +80,12 @@ def test_train_behavior_refuses_an_earlier_run_unless_forced(
     with pytest.raises(SystemExit) as refused:
         main(argv)
     assert refused.value.code == 2 and "holds an earlier Pendulum-v1 run" in capsys.readouterr().err
+    before = sorted(path.name for path in out.iterdir())
+    kwargs: dict[str, Any] = dict(steps=100, every=100, out_dir=out, force=True)
+    for bad in (dict(seed=-2), dict(learning_starts=-1), dict(n_eval_episodes=2.5), dict(save_replay_buffer="no")):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))}={next(iter(bad.values()))!r} must be"):
+            train_behavior("Pendulum-v1", **kwargs, **bad)
+    assert sorted(path.name for path in out.iterdir()) == before  # refused before the earlier run is removed
     main([*argv, "--force"])
     assert sorted(path.name for path in out.iterdir()) == [
         "pendulum-v1-100-actor.zip",
@@ -261,8 +268,22 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     for ratio, name in (("0", "expert-only"), ("1", "random-only")):  # one source only
         main(["mix", *sources, "--random-ratio", ratio, "--dataset-id", f"local/pendulum/{name}-v0"])
         assert minari.load_dataset(f"local/pendulum/{name}-v0").total_steps == 200
-    with pytest.raises(ValueError, match="size=0 must be a positive number of transitions"):
-        mix(ids["expert"], ids["random"], "local/pendulum/none-v0", 0.5, size=0)
+    for bad, match in ((dict(size=0), "size=0 must be an integer >= 1"), (dict(seed=-1), "seed=-1 must be an")):
+        with pytest.raises(ValueError, match=match):
+            mix(ids["expert"], ids["random"], "local/pendulum/none-v0", **{"random_ratio": 0.5, "size": 200, **bad})
+    with pytest.raises(ValueError, match="random_ratio='0.7' must be a number in"):
+        mix(ids["expert"], ids["random"], "local/pendulum/none-v0", "0.7")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="seed=-1 must be an integer >= 0"):
+        subset(ids["random"], "local/pendulum/none-v0", size=10, seed=-1)
+    for bad_ids in (ids["random"], []):  # a string would be read one letter at a time
+        with pytest.raises(ValueError, match=r"source_ids=.* must be a list of dataset ids"):
+            combine(bad_ids, "local/pendulum/none-v0")
+    for bad in (dict(deterministic="no"), dict(seed=-1), dict(chunk_steps="10")):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))}={next(iter(bad.values()))!r} must be"):
+            collect("Pendulum-v1", "local/pendulum/none-v0", **bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="download='no' must be True or False"):
+        resolve_dataset(ids["random"], download="no")  # type: ignore[arg-type]
+    assert "local/pendulum/none-v0" not in minari.list_local_datasets()
 
     main(["subset", ids["random"], "--dataset-id", ids["part"], "--size", "100", "--seed", "2"])
     assert minari.load_dataset(ids["part"]).storage.metadata["provenance"]["seed"] == 2
@@ -427,4 +448,8 @@ def test_hopper_recipe_checks_its_levels_and_checkpoints_before_writing(tmp_path
         hopper_recipe(folder, random_ratios=[0.7], **kwargs)
     with pytest.raises(ValueError, match=r"replay_steps=\(\) and no hopper-v5-125000-replay_buffer.pkl"):
         hopper_recipe(folder, random_ratios=[0.7], replay_steps=(), **kwargs)
+    shutil.copy(folder / "hopper-v5-125000.zip", folder / "hopper-v5-400000.zip")  # every checkpoint loads now
+    save_to_pkl(folder / "hopper-v5-125000-replay_buffer.pkl", {"not": "a buffer"})
+    with pytest.raises(ValueError, match="replay_buffer.pkl holds a dict, not an SB3 ReplayBuffer"):
+        hopper_recipe(folder, random_ratios=[0.7], **kwargs)  # refused before random, medium... are written
     assert not (datasets_path / "check").exists()  # nothing was written

@@ -98,9 +98,12 @@ def test_dataset_and_reference_scores_are_exclusive(datasets):
         reference_scores(datasets[0], REF_MIN, REF_MAX)
 
 
-def test_evaluate_normalized_refuses_zero_episodes():
+def test_evaluate_normalized_refuses_zero_episodes_and_flags_that_are_no_bools():
     with pytest.raises(ValueError, match="n_eval_episodes=0 must be an integer >= 1"):
         evaluate_normalized(ConstantModel(), pendulum(), n_eval_episodes=0)
+    for name in ("deterministic", "warn"):
+        with pytest.raises(ValueError, match=f"{name}='no' must be True or False"):
+            evaluate_normalized(ConstantModel(), pendulum(), **{name: "no"})
 
 
 def test_evaluate_normalized(datasets):

@@ -21,7 +21,16 @@ from stable_baselines3 import SAC
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import OfflineSAC
-from sb3_dasp.export import FORMATS, DeterministicActor, ExportError, export_policy, load_model, main, metadata_path
+from sb3_dasp.export import (
+    FORMATS,
+    DeterministicActor,
+    ExportError,
+    export_metadata,
+    export_policy,
+    load_model,
+    main,
+    metadata_path,
+)
 from tests.helpers import collect
 
 #: Tiny settings of each algorithm: two critics, hidden [32, 32], small minibatches, few perturbations.
@@ -357,6 +366,8 @@ def test_unknown_format_is_refused(train, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main([str(train("SACN")), "--format", "tflite"])
     assert exit_info.value.code == 2 and "'tflite'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="Unknown export format 'tflite'"):  # not written into the metadata
+        export_metadata(load_model(train("SACN")), format="tflite")
     assert not list(tmp_path.iterdir())
 
 

@@ -262,6 +262,11 @@ def test_unknown_names_and_algorithms_are_refused():
         preset("hopper-medium", sigma="0.01")
     with pytest.raises(ValueError, match=r"'ant-medium'"):
         default_dataset("ant-medium")
+    for name in (5, None):  # no string: refused alike, not a TypeError of the name search
+        with pytest.raises(ValueError, match=rf"Unknown preset {name!r}\. Valid: halfcheetah-random"):
+            preset(name)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match=rf"Unknown preset {name!r}"):
+            default_dataset(name)  # type: ignore[arg-type]
 
 
 def test_default_dataset():

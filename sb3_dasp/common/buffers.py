@@ -13,6 +13,7 @@ from minari import MinariDataset
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_dasp.common.actions import scale_actions
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.datasets.loading import HDF5_FILE, DatasetIntegrityError, check_spaces
 
 #: The episode fields the buffer is built from.
@@ -21,7 +22,8 @@ FIELDS = ("observations", "actions", "rewards", "terminations")
 
 def _float32_box(space: spaces.Space) -> spaces.Box:
     """The float32 version of a Box space, so that the buffer stores float32 whatever the dataset's dtype."""
-    assert isinstance(space, spaces.Box)
+    if not isinstance(space, spaces.Box):
+        raise ValueError(f"{space} is no Box space: the offline buffer stores Box observations and actions only")
     return spaces.Box(low=space.low.astype(np.float32), high=space.high.astype(np.float32), dtype=np.float32)
 
 
@@ -157,5 +159,6 @@ class OfflineReplayBuffer(ReplayBuffer):
         :param eps: lower bound of the standard deviation, so that constant dimensions do not divide by zero
         :return: mean and std, float32
         """
+        check_number("eps", eps, 0.0, low_open=True)  # 0 would divide constant dimensions by zero
         obs = self.observations[: self.size(), 0]
         return obs.mean(axis=0).astype(np.float32), np.maximum(obs.std(axis=0), eps).astype(np.float32)

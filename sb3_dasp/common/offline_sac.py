@@ -14,6 +14,7 @@ from minari import MinariDataset
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
@@ -36,7 +37,7 @@ from sb3_dasp.common.settings import (
     unknown_settings_message,
 )
 from sb3_dasp.common.torch_utils import random_states, set_random_states
-from sb3_dasp.common.validation import check_bool, check_ent_coef, check_number
+from sb3_dasp.common.validation import check_bool, check_ent_coef, check_kwargs, check_number
 from sb3_dasp.datasets.loading import (
     check_env_id_matches,
     check_env_matches,
@@ -140,6 +141,7 @@ class OfflineSAC(SAC):
             check_number("seed", seed, 0, 2**32 - 1, integer=True)
         check_precision(precision)
         check_device(device)
+        check_kwargs("policy_kwargs", policy_kwargs)
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("n_critics", n_critics) != n_critics:
             raise ValueError(
@@ -150,6 +152,11 @@ class OfflineSAC(SAC):
         if policy_kwargs.get("use_sde"):  # SB3 would set it back to False without a word
             raise ValueError(f"policy_kwargs['use_sde']={policy_kwargs['use_sde']!r}: {SDE_REFUSAL.format(name=name)}")
         extractor = policy_kwargs.get("features_extractor_class", NormalizedFlattenExtractor)
+        if not (isinstance(extractor, type) and issubclass(extractor, BaseFeaturesExtractor)):
+            raise ValueError(
+                f"policy_kwargs['features_extractor_class']={extractor!r} must be a class of SB3's "
+                "BaseFeaturesExtractor (the class itself, not an instance)"
+            )
         if normalize_observations and not issubclass(extractor, NormalizedFlattenExtractor):
             raise ValueError(
                 f"normalize_observations=True with policy_kwargs['features_extractor_class']={extractor.__name__}: "
@@ -479,6 +486,8 @@ class OfflineSAC(SAC):
         if total_timesteps != int(total_timesteps):  # 1e6 is a budget, 2.5 is not
             raise ValueError(f"total_timesteps={total_timesteps!r} must be a whole number of gradient steps")
         total_timesteps = int(total_timesteps)
+        check_bool("reset_num_timesteps", reset_num_timesteps)  # "False" would count as true and restart the count
+        check_bool("progress_bar", progress_bar)
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )

@@ -46,6 +46,17 @@ def check_bool(name: str, value: Any, allow_none: bool = False) -> None:
         raise ValueError(f"{name}={value!r} must be True or False{' (or None)' if allow_none else ''}")
 
 
+def check_kwargs(name: str, value: Any) -> None:
+    """Refuse a value that is neither None nor a dict of keyword arguments (such as ``policy_kwargs``).
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :raises ValueError: naming the argument and its value
+    """
+    if value is not None and not isinstance(value, dict):
+        raise ValueError(f"{name}={value!r} must be a dict of keyword arguments or None, e.g. dict(net_arch=[256])")
+
+
 def _range(low: float | None, high: float | None, low_open: bool) -> str:
     if low is None and high is None:
         return " (finite)"

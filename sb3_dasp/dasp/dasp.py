@@ -13,7 +13,7 @@ from tqdm.rich import tqdm
 
 from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
-from sb3_dasp.common.validation import check_bool, check_number
+from sb3_dasp.common.validation import check_bool, check_kwargs, check_number
 from sb3_dasp.dasp.authors_model import AuthorsLossTerms
 from sb3_dasp.dasp.density import DEFAULT_FORWARD_MODEL, DASPLossTerms, DASPModel
 from sb3_dasp.dasp.policies import DASPPolicy, MlpPolicy
@@ -116,6 +116,7 @@ class DASP(RORL):
         dasp_finetune: bool | None = None,
         **kwargs: Any,
     ):
+        check_kwargs("policy_kwargs", kwargs.get("policy_kwargs"))  # read here before OfflineSAC sees it
         if dasp_alpha is not None:
             check_number("dasp_alpha", dasp_alpha, 0.0)
         check_number("dasp_critic_lambda", dasp_critic_lambda, 0.0)

@@ -139,11 +139,13 @@ def train_behavior(
     check_env_id(env_id)
     check_number("steps", steps, 1, integer=True)
     check_number("every", every, 1, integer=True)
-    check_bool("force", force)
+    check_number("seed", seed, 0, 2**32 - 2, integer=True)  # the evaluation env takes seed + 1
+    check_number("learning_starts", learning_starts, 0, integer=True)
+    check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
+    check_bool("save_replay_buffer", save_replay_buffer)
+    check_bool("force", force)  # every argument is checked before an earlier run's files are removed
     if steps < every:
         raise ValueError(f"--every {every} must be positive and at most --steps {steps}.")
-    if n_eval_episodes < 1:
-        raise ValueError(f"--n-eval-episodes {n_eval_episodes} must be at least 1.")
     out = Path(out_dir)
     prefix = checkpoint_prefix(env_id)
     written = re.compile(rf"{re.escape(prefix)}-(\d+\.zip|\d+-replay_buffer\.pkl|returns\.csv)")  # what a run writes

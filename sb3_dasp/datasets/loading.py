@@ -19,6 +19,8 @@ from minari.dataset.minari_dataset import parse_dataset_id
 from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage
 from minari.storage import get_dataset_path
 
+from sb3_dasp.common.validation import check_bool
+
 #: Seconds to wait for the Minari remote before giving up on a download.
 REMOTE_TIMEOUT = 3.0
 
@@ -210,6 +212,7 @@ def resolve_dataset(dataset: str | MinariDataset, download: bool = True) -> Mina
     :raises DatasetNotFoundError: when the id is neither local nor downloadable
     :raises DatasetIntegrityError: when the local dataset is incomplete or damaged (see :func:`check_dataset_files`)
     """
+    check_bool("download", download)
     if isinstance(dataset, MinariDataset):
         return check_dataset(dataset)
     if not isinstance(dataset, str):

@@ -9,7 +9,7 @@ from typing import Any
 from sb3_dasp.datasets.behavior import checkpoint_prefix, load_policy
 from sb3_dasp.datasets.publish import check_new_dataset_id
 from sb3_dasp.datasets.rollout import collect
-from sb3_dasp.datasets.transforms import combine, mix, replay, subset
+from sb3_dasp.datasets.transforms import combine, load_replay_buffer, mix, replay, subset
 
 #: Checkpoint steps of the Hopper-v5 behaviour run in ``/work/shared/behavior`` (see its README).
 HOPPER_MEDIUM_STEPS = 125_000
@@ -98,8 +98,10 @@ def hopper_recipe(
     ids = {level: f"{namespace}/hopper/{level}-v0" for level in levels}
     for dataset_id in ids.values():
         check_new_dataset_id(dataset_id, force)
-    for path in needed:  # each checkpoint loads and fits Hopper-v5 before the first dataset is written
+    for path in needed:  # each checkpoint, and the replay buffer, loads and fits Hopper-v5 before the first write
         load_policy(path, "Hopper-v5")
+    if buffer.exists():
+        load_replay_buffer(buffer, "Hopper-v5")
 
     common: dict[str, Any] = {"n_envs": n_envs, "force": force}
     collect("Hopper-v5", ids["random"], "random", size=size, seed=seed, **common)

@@ -17,7 +17,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.sac.policies import Actor
 
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_bool, check_number
 from sb3_dasp.datasets.behavior import PolicyLike, load_policy
 from sb3_dasp.datasets.publish import check_new_dataset_id, staged_dataset
 from sb3_dasp.datasets.references import check_env_id, env_reference_scores
@@ -149,13 +149,14 @@ def collect(
     check_new_dataset_id(dataset_id, force)
     check_number("size", size, 1, integer=True)
     check_number("n_envs", n_envs, 1, integer=True)
+    check_number("seed", seed, 0, 2**32 - 1, integer=True)
+    check_number("chunk_steps", chunk_steps, 1, integer=True)  # transitions buffered before a write
+    check_bool("deterministic", deterministic)
     policies = [policy] if isinstance(policy, str | Path) else list(policy)
     if not policies:
         raise ValueError("policy=[] names no policy: give 'random', a shipped level ('medium') or SB3 SAC / actor zips")
     if size < len(policies):
         raise ValueError(f"size={size}: need at least one transition per policy ({len(policies)})")
-    if chunk_steps < 1:
-        raise ValueError(f"chunk_steps={chunk_steps} must be at least 1 (transitions buffered before a write).")
     models = [load_policy(p, env_id) for p in policies]
     ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
     names = [str(p) for p in policies]

@@ -102,13 +102,9 @@ def mix(
     :param force: Replace an existing dataset with the same id.
     :return: The new dataset.
     """
-    if not 0.0 <= random_ratio <= 1.0:
-        raise ValueError(
-            f"random_ratio={random_ratio} is outside [0, 1]: give the proportion of transitions drawn from the "
-            "random dataset, e.g. --random-ratio 0.7."
-        )
-    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise ValueError(f"size={size!r} must be a positive number of transitions, e.g. --size 1000000.")
+    check_number("random_ratio", random_ratio, 0.0, 1.0)  # the proportion of random transitions
+    check_number("size", size, 1, integer=True)
+    check_number("seed", seed, 0, integer=True)
     check_new_dataset_id(dataset_id, force, [expert_id, random_id])
     expert, random = resolve_dataset(expert_id, download=False), resolve_dataset(random_id, download=False)
     n_random = round(random_ratio * size)
@@ -148,6 +144,7 @@ def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, 
     """
     check_new_dataset_id(dataset_id, force, [source_id])
     check_number("size", size, 1, integer=True)
+    check_number("seed", seed, 0, integer=True)
     source = resolve_dataset(source_id, download=False)
     if size > source.total_steps:
         raise ValueError(
@@ -177,6 +174,8 @@ def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> 
     :param force: Replace an existing dataset with the same id.
     :return: The new dataset.
     """
+    if isinstance(source_ids, str) or not source_ids:  # a string would be read one letter at a time
+        raise ValueError(f"source_ids={source_ids!r} must be a list of dataset ids, e.g. [medium_id, expert_id]")
     check_new_dataset_id(dataset_id, force, source_ids)
     sources = [resolve_dataset(source_id, download=False) for source_id in source_ids]
     env_spec = validate_datasets_to_combine(sources)  # what minari.combine_datasets checks
@@ -248,6 +247,30 @@ def replay_buffer_episodes(buffer: ReplayBuffer) -> Iterator[EpisodeBuffer]:
         )
 
 
+def load_replay_buffer(buffer_path: str | Path, env_id: str = "Hopper-v5") -> ReplayBuffer:
+    """
+    Load an SB3 replay buffer saved by ``save_replay_buffer`` and check that it fits the environment's spaces.
+
+    :param buffer_path: Path of the pickled replay buffer.
+    :param env_id: Gymnasium environment id the buffer was filled in.
+    :return: The replay buffer.
+    :raises ValueError: for a file that holds no replay buffer, or one of other spaces
+    """
+    buffer = load_from_pkl(buffer_path)
+    if not isinstance(buffer, ReplayBuffer):
+        raise ValueError(
+            f"{buffer_path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer: give a file that "
+            "train-behavior --save-replay-buffer wrote."
+        )
+    env = gym.make(env_id)
+    if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
+        raise ValueError(
+            f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in (--env)."
+        )
+    env.close()
+    return buffer
+
+
 def replay(
     buffer_path: str | Path,
     dataset_id: str,
@@ -272,17 +295,7 @@ def replay(
     check_env_id(env_id)
     check_new_dataset_id(dataset_id, force)
     ref_min, ref_max, ref_source = env_reference_scores(env_id, ref_min_score, ref_max_score)
-    buffer = load_from_pkl(buffer_path)
-    if not isinstance(buffer, ReplayBuffer):
-        raise ValueError(
-            f"{buffer_path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer: give a file that "
-            "train-behavior --save-replay-buffer wrote."
-        )
-    env = gym.make(env_id)
-    if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
-        raise ValueError(
-            f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in (--env)."
-        )
+    buffer = load_replay_buffer(buffer_path, env_id)
     with staged_dataset(dataset_id, force) as stage:
         writer = DatasetWriter(
             stage,
