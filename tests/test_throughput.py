@@ -132,12 +132,15 @@ def test_term_switched_off_is_not_computed_and_weight_restored(hopper_dataset):
         without = timing.count_flops(lambda: model.train(1, batch_size=16))
         assert "q_smooth_loss" not in model._train_stats and "ood_loss" in model._train_stats
     assert model.q_smooth_reg == kwargs["q_smooth_reg"]
-    # Q smoothing's critic pass on K * batch rows: forward and weight gradient of every layer, input gradient of
-    # all but the first (the perturbed states and dataset actions need none)
-    rows, layers = 2 * 16, [(11 + 3, 32), (32, 32), (32, 1)]
-    forward = sum(2 * 2 * rows * n_in * n_out for n_in, n_out in layers)
-    input_grad = sum(2 * 2 * rows * n_in * n_out for n_in, n_out in layers[1:])
-    assert full - without == 2 * forward + input_grad
+
+    # Q smoothing's critic passes: a forward without gradient on the K * batch perturbed states (to find each
+    # state's worst perturbation), then on the batch's worst ones alone the forward, the weight gradient of every
+    # layer and the input gradient of all but the first (the perturbed states and dataset actions need none)
+    def matmuls(rows: int, layers: list[tuple[int, int]]) -> int:  # 2 critics, 2 FLOPs a multiply-add
+        return sum(2 * 2 * rows * n_in * n_out for n_in, n_out in layers)
+
+    layers = [(11 + 3, 32), (32, 32), (32, 1)]
+    assert full - without == matmuls(2 * 16, layers) + 2 * matmuls(16, layers) + matmuls(16, layers[1:])
 
 
 def test_dasp_configurations_keep_their_models(hopper_dataset):

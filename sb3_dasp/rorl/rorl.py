@@ -19,6 +19,16 @@ from sb3_dasp.sac_n.sac_n import SACN, LossTerms, TrainBatch
 DEFAULTS = preset("hopper-medium", "rorl")
 
 
+def expectile_loss(deviation: th.Tensor, tau: float) -> th.Tensor:
+    """RORL's asymmetric squared deviation: ``(1 - tau) * max(d, 0)^2 + tau * min(d, 0)^2``, elementwise.
+
+    :param deviation: the deviations d
+    :param tau: the weight of the negative ones (``q_smooth_tau``)
+    :return: the loss, shaped as ``deviation``
+    """
+    return (1 - tau) * deviation.clamp(min=0).square() + tau * deviation.clamp(max=0).square()
+
+
 class RORL(SACN):
     """
     RORL (Yang et al., "RORL: Robust Offline Reinforcement Learning via Conservative Smoothing", NeurIPS 2022):
@@ -174,18 +184,24 @@ class RORL(SACN):
         """Asymmetric squared deviation of each member's Q at perturbed states from its Q at the dataset state (the
         dataset action at both); mean over members, max over the perturbations, batch mean.
 
+        The max passes the gradient to one perturbation per state, so the critics run on all ``K * batch``
+        perturbed states without gradient, to find it, and then with gradient on those ``batch`` states alone: the
+        same loss and gradients for about 40% of the term's matmuls at K = 20.
+
         :param batch: the step's batch
         :return: the scalar loss (before its weight)
         """
         data = batch.data
+        k, n = self.num_samples, len(data.observations)
         perturbed = self._perturb(data.observations, self.q_smooth_eps)
-        q_perturbed = self.critic(perturbed, data.actions.repeat(self.num_samples, 1))
-        q_perturbed = q_perturbed.view(self.n_critics, self.num_samples, -1)
         reference = self._q_smooth_reference(batch, perturbed, batch.cache["q_data"].unsqueeze(1))
-        deviation = q_perturbed - reference
-        tau = self.q_smooth_tau
-        loss = (1 - tau) * deviation.clamp(min=0).square() + tau * deviation.clamp(max=0).square()
-        return loss.mean(dim=0).max(dim=0).values.mean()
+        reference = reference.expand(self.n_critics, k, n)
+        with th.no_grad():
+            q_perturbed = self.critic(perturbed, data.actions.repeat(k, 1)).view(self.n_critics, k, n)
+            worst = expectile_loss(q_perturbed - reference, self.q_smooth_tau).mean(dim=0).argmax(dim=0)
+        states = th.arange(n, device=worst.device)
+        q_worst = self.critic(perturbed.view(k, n, -1)[worst, states], data.actions)  # (n_critics, batch)
+        return expectile_loss(q_worst - reference[:, worst, states], self.q_smooth_tau).mean()
 
     def _q_smooth_reference(self, batch: TrainBatch, perturbed: th.Tensor, q_data: th.Tensor) -> th.Tensor:
         """The value the Q-smoothing term pulls each member's Q at the perturbed states toward: its Q at the
