@@ -181,7 +181,7 @@ def _choice(value: str, valid: tuple[str, ...], what: str) -> str:
     :return: ``value``
     :raises ValueError: naming the value, the closest valid one and all valid ones
     """
-    if not isinstance(value, str) or value not in valid:
+    if value not in valid:  # a value of another type is simply not in it
         close = difflib.get_close_matches(value, valid, n=1) if isinstance(value, str) else []
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise ValueError(f"Unknown {what} {value!r}.{hint} Valid: {', '.join(valid)}.")
