@@ -1,4 +1,4 @@
-"""Every cell of one or more grids compared at the same gradient step, whatever budget each cell ran at.
+r"""Every cell of one or more grids compared at the same gradient step, whatever budget each cell ran at.
 
     python -m benchmarks.at_step benchmarks/results/lineage-1m-dasp benchmarks/results/lineage-1m-stop15 \
         --step 30000 --configs dasp-a1-k2-res dasp-k2-authors rorl-k2 --out at_step-30k.md

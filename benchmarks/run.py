@@ -1,7 +1,7 @@
 """Benchmark runner: a grid of Minari datasets x configurations x seeds, trained offline at a gradient budget.
 
     python -m benchmarks.run --preset standard --namespace local --budget 10000 --seeds 0 1 2 --workers 2
-    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp-a1-res rorl sacn td3bc --oos --ray auto
+    python -m benchmarks.run --datasets local/hopper/medium-v0 --configs dasp-a1-res rorl sacn td3bc --oos --ray local
 
 Configurations: ``sacn``, ``edac``, ``rorl`` and ``dasp`` (the package's algorithms; RORL and DASP with the authors'
 preset of the dataset, ``sb3_dasp.presets``, picked from the dataset id's environment and level), ``rorl-oos`` and

@@ -1,4 +1,4 @@
-"""How much the DASP terms weigh in the actor's and the critics' updates.
+r"""How much the DASP terms weigh in the actor's and the critics' updates.
 
 For trained DASP models (agent zips) and their dataset, on a batch of dataset transitions (s, a):
 

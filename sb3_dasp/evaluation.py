@@ -272,6 +272,11 @@ class NormalizedEvalCallback(EvalCallback):
                     f"{path}: {', '.join(uneven)} has not one row per evaluation ({n_rows}): continue it with "
                     "another callback's log_path, or start the run again"
                 )
+            if "normalized_results" in saved and self.references is None:  # its next write would drop them
+                raise ValueError(
+                    f"{path} holds normalised scores, but this callback has no reference scores to go on with: "
+                    "pass dataset= or ref_min_score= and ref_max_score="
+                )
             keep = saved["timesteps"] <= until
             self.evaluations_timesteps = saved["timesteps"][keep].tolist()
             self.evaluations_results = saved["results"][keep].tolist()

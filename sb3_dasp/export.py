@@ -51,7 +51,7 @@ from sb3_dasp.common.atomic import AtomicWriteError, atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineSACPolicy
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
-from sb3_dasp.common.validation import check_bool
+from sb3_dasp.common.validation import check_bool, check_choice
 from sb3_dasp.version import __version__
 
 #: The formats of :func:`export_policy` and the suffix of their files.
@@ -317,8 +317,7 @@ def check_format(format: str) -> None:
     :param format: the format given
     :raises ValueError: naming it and the formats there are
     """
-    if format not in FORMATS:
-        raise ValueError(f"Unknown export format {format!r}: expected one of {', '.join(FORMATS)}")
+    check_choice("format", format, FORMATS)
 
 
 def export_metadata(model: OfflineSAC, format: str = "onnx", source: pathlib.Path | None = None) -> dict[str, Any]:

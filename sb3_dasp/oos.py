@@ -24,7 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_dasp.common.validation import check_bool, check_number
+from sb3_dasp.common.validation import check_bool, check_choice, check_number
 from sb3_dasp.evaluation import DatasetLike, evaluate_normalized, reference_scores
 
 OOS_LEVELS = ("slight", "moderate", "large")
@@ -50,11 +50,6 @@ FREEZE_STEPS = {"slight": 5, "moderate": 10, "large": 15}
 #: The levels are graded so that a trained Hopper-v5 policy rarely falls at ``"slight"`` and mostly falls at
 #: ``"large"``; the calibration (speed lost and falls per level) is in ``benchmarks/RESULTS.md``.
 PUSH_WEIGHT_MULTIPLES = {"slight": 0.5, "moderate": 1.0, "large": 2.0}
-
-
-def _check_choice(name: str, value: str, options: tuple[str, ...]) -> None:
-    if value not in options:
-        raise ValueError(f"Unknown OOS {name} {value!r}: choose one of {', '.join(map(repr, options))}.")
 
 
 class OOSWrapper(gym.Wrapper):
@@ -100,8 +95,8 @@ class OOSWrapper(gym.Wrapper):
         push_direction: tuple[float, float, float] = DEFAULT_PUSH_DIRECTION,
     ):
         super().__init__(env)
-        _check_choice("level", level, OOS_LEVELS)
-        _check_choice("mode", mode, OOS_MODES)
+        check_choice("level", level, OOS_LEVELS)
+        check_choice("mode", mode, OOS_MODES)
         check_number("start_step", start_step, 1, integer=True)
         check_number("push_steps", push_steps, 1, integer=True)
         self.level = level
@@ -271,7 +266,7 @@ def evaluate_oos(
         if isinstance(choices, str):  # it would be read one letter at a time
             raise ValueError(f"{name}={choices!r} must be a sequence of names: pass {name}=({choices!r},)")
         for choice in choices:  # also when the other list is empty and no wrapper is made
-            _check_choice(name[:-1], choice, options)
+            check_choice(name[:-1], choice, options)
     check_number("seed", seed, 0, integer=True)
     check_bool("deterministic", deterministic)
     references = reference_scores(dataset, ref_min_score, ref_max_score)

@@ -24,10 +24,9 @@ turn the term off; the critic term keeps their lambda. ``preset(name, alpha=...)
 such as the paper's.
 """
 
-import difflib
 from typing import Any
 
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_choice, check_number
 
 #: Weight of both DASP terms in the authors' code, on every dataset: the actor's density penalty
 #: (``dasp_alpha``) and the critic's (``dasp_critic_lambda``, inside Q smoothing).
@@ -171,23 +170,6 @@ _DASP_ACTOR_OFF = ("walker2d-medium", "walker2d-medium-oos")
 PRESET_NAMES: tuple[str, ...] = tuple(_DATASETS)
 
 
-def _choice(value: str, valid: tuple[str, ...], what: str) -> str:
-    """
-    Check that ``value`` is one of ``valid``.
-
-    :param value: the value given
-    :param valid: the values accepted
-    :param what: what the value names, for the error message
-    :return: ``value``
-    :raises ValueError: naming the value, the closest valid one and all valid ones
-    """
-    if value not in valid:  # a value of another type is simply not in it
-        close = difflib.get_close_matches(value, valid, n=1) if isinstance(value, str) else []
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"Unknown {what} {value!r}.{hint} Valid: {', '.join(valid)}.")
-    return value
-
-
 def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: float | None = None) -> dict[str, Any]:
     """
     The constructor arguments of an algorithm for one dataset, every one explicit but DASP's ``dasp_alpha``, None
@@ -201,10 +183,11 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
     :return: a new dict of keyword arguments for the algorithm's constructor
     :raises ValueError: for an unknown name or algorithm, or ``alpha`` with RORL
     """
-    _choice(name, PRESET_NAMES, "preset")
+    check_choice("preset", name, PRESET_NAMES)
     if not isinstance(algo, str):
         raise ValueError(f"algo={algo!r} must be a name, one of {', '.join(PRESET_ALGOS)}")
-    algo = _choice(algo.lower(), PRESET_ALGOS, "algorithm")
+    algo = algo.lower()
+    check_choice("algo", algo, PRESET_ALGOS)
     for alias, value in (("alpha", alpha), ("sigma", sigma)):  # checked under the names passed
         if value is not None:
             check_number(alias, value, 0.0)
@@ -241,10 +224,34 @@ def default_dataset(name: str) -> str:
     :return: the Minari dataset id
     :raises ValueError: for an unknown name
     """
-    _choice(name, PRESET_NAMES, "preset")
+    check_choice("preset", name, PRESET_NAMES)
     env, level = name.removesuffix(_OOS_SUFFIX).split("-", 1)
     namespace = "mujoco" if level in ("medium", "expert") else "local"
     return f"{namespace}/{env}/{level}-v0"
+
+
+def other_dataset(name: str, dataset_id: str) -> bool:
+    """
+    Whether a dataset id names another of the presets' datasets than the one a preset's settings are for: its
+    ``<namespace>/<env>/<level>-v<N>`` form names a standard preset's environment and level, and they are not those
+    of :func:`default_dataset` (any namespace and version). Ids of other forms (a subset, a mix, another task)
+    are not judged: False.
+
+    :param name: preset name, one of :data:`PRESET_NAMES`
+    :param dataset_id: a Minari dataset id
+    :return: True when the id names another preset's dataset
+    :raises ValueError: for an unknown preset name
+    """
+
+    def preset_name(dataset: str) -> str | None:
+        parts = dataset.split("/")
+        if len(parts) != 3 or "-v" not in parts[2]:
+            return None
+        return f"{parts[1]}-{parts[2].rsplit('-v', 1)[0]}"
+
+    named = preset_name(dataset_id)
+    standard = named in PRESET_NAMES and not named.endswith(_OOS_SUFFIX)
+    return standard and named != preset_name(default_dataset(name))
 
 
 def apply_preset(hyperparams: dict[str, Any], algo: str = "dasp") -> dict[str, Any]:

@@ -43,7 +43,8 @@ from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.settings import ONLINE_ONLY_KEYS
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.evaluation import NormalizedEvalCallback
-from sb3_dasp.presets import PRESET_ALGOS, apply_preset
+from sb3_dasp.presets import PRESET_ALGOS, apply_preset, default_dataset, other_dataset
+from sb3_dasp.rorl.rorl import DEFAULTS as RORL_DEFAULTS
 
 #: The YAML files the package ships, one per algorithm (``<algo>.yml``) and ``dasp_oos.yml``.
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -120,7 +121,8 @@ def sample_rorl_params(
     """
     params = sample_sacn_params(trial, n_actions, n_envs, additional_args)
     params["policy_smooth_reg"] = trial.suggest_float("policy_smooth_reg", 0.01, 1.0, log=True)
-    if (_TRIAL_BASE.get() or {}).get("q_ood_uncertainty_reg", 1.0) > 0:  # at 0 the OOD term is off: no search
+    # at an uncertainty weight of 0 (the configuration's, or RORL's default) the OOD term is off: no search
+    if (_TRIAL_BASE.get() or {}).get("q_ood_uncertainty_reg", RORL_DEFAULTS["q_ood_uncertainty_reg"]) > 0:
         params["q_ood_reg"] = trial.suggest_float("q_ood_reg", 0.05, 1.0, log=True)
     return params
 
@@ -244,6 +246,15 @@ class OfflineExperimentManager(ExperimentManager):
                 raise ValueError(
                     f"preset={hyperparams['preset']!r}: {name} has no presets (they hold RORL's and DASP's "
                     f"settings); use --algo {' or --algo '.join(PRESET_ALGOS)}, or drop the key"
+                )
+            if isinstance(hyperparams.get("dataset"), str) and other_dataset(
+                hyperparams["preset"], hyperparams["dataset"]
+            ):  # -params that changed only one of the two keep the other's value from the YAML file
+                warnings.warn(
+                    f"preset={hyperparams['preset']!r} holds the settings of "
+                    f"{default_dataset(hyperparams['preset'])}, but the run trains on {hyperparams['dataset']}: "
+                    "pass the matching preset and dataset together in -params",
+                    stacklevel=2,
                 )
             hyperparams = apply_preset(hyperparams, self.algo)
         if hyperparams.get("n_envs", 1) != 1:

@@ -32,6 +32,8 @@ from sb3_dasp.evaluation import evaluate_normalized
 from sb3_dasp.presets import preset
 
 LOCAL_ID = "local/hopper/medium-v0"
+#: The environment the job's data, settings and evaluation are for.
+ENV_ID = "Hopper-v5"
 #: The authors' settings the job trains with (sb3_dasp.presets).
 PRESET = "hopper-medium"
 
@@ -51,7 +53,7 @@ def get_dataset(dataset_id: str, collect_size: int, seed: int) -> tuple[minari.M
             )
         return dataset, f"{LOCAL_ID}, built earlier on this machine ({dataset.total_steps} transitions)"
     print(f"Building {LOCAL_ID}: {collect_size} transitions of the shipped medium Hopper-v5 policy ...")
-    dataset = collect("Hopper-v5", LOCAL_ID, policy="medium", size=collect_size, seed=seed)
+    dataset = collect(ENV_ID, LOCAL_ID, policy="medium", size=collect_size, seed=seed)
     return dataset, f"{LOCAL_ID}, built now from the shipped medium Hopper-v5 policy ({collect_size} transitions)"
 
 
@@ -83,12 +85,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="dasp_hopper", help="path of the saved model (.zip is added)")
     args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: the job evaluates its model, on 1 episode at least")
     if Path(args.out + ".zip").exists():
         raise SystemExit(f"{args.out}.zip exists: pass another --out or remove it first")
 
     start = time.time()
     dataset, source = get_dataset(args.dataset, args.collect, args.seed)
     print(f"Data: {source}")
+    env_id = dataset.env_spec.id if dataset.env_spec is not None else None
+    if env_id != ENV_ID:  # refused before training: the preset and the evaluation are Hopper's
+        raise SystemExit(
+            f"--dataset {args.dataset}: its environment is {env_id}, while the job trains with the {PRESET} preset "
+            f"and evaluates on {ENV_ID}: pass a {ENV_ID} dataset"
+        )
     settings = {**preset(PRESET, "dasp"), "num_samples": args.num_samples}
     if args.alpha is not None:
         settings["dasp_alpha"] = args.alpha
@@ -108,9 +118,9 @@ def main() -> None:
         f"({model.resolved_precision}, {th.get_num_threads()} threads)"
     )
     model.learn(args.steps, progress_bar=True)
-    eval_env = make_vec_env("Hopper-v5", seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
+    model.save(args.out)  # before the evaluation, so that a failing one loses no training
+    eval_env = make_vec_env(ENV_ID, seed=args.seed)  # Monitor-wrapped and seeded: the same score every run
     result = evaluate_normalized(model, eval_env, dataset=dataset, n_eval_episodes=args.episodes)
-    model.save(args.out)
     summary = {
         "data": source,
         "settings": (
@@ -130,6 +140,7 @@ def main() -> None:
     }
     Path(args.out + ".json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
+    print(f"Saved the model to {args.out}.zip and this summary to {args.out}.json")
 
 
 if __name__ == "__main__":

@@ -597,6 +597,22 @@ def test_huge_rewards_are_caught_at_the_log_interval(hopper_dataset):
         model.learn(20, log_interval=5)
 
 
+@pytest.mark.parametrize("dasp_model", ["paper", "authors"])
+def test_nonfinite_dasp_pretraining_stops_at_the_check(dasp_model, hopper_dataset):
+    """A DASP model whose loss turns NaN stops its pretraining at the next check (the log interval, or the last
+    step), naming the step and the model's learning rate, before any RL step."""
+    kwargs = dict(policy_kwargs=dict(net_arch=[32, 32], dasp_model=dasp_model, dasp_learning_rate=0.01))
+    model = make(DASP, hopper_dataset, **kwargs)
+    model.replay_buffer.next_observations[:] = np.nan  # injected: the dataset itself refuses NaN states
+    with pytest.raises(NonFiniteTrainingError, match=r"DASP pretraining step 20: .*dasp_learning_rate=0\.01"):
+        model.learn(1, log_interval=None)
+    assert model.num_timesteps == 0
+    model = make(DASP, hopper_dataset, **kwargs)
+    model.replay_buffer.next_observations[:] = np.nan
+    with pytest.raises(NonFiniteTrainingError, match="DASP pretraining step 5: "):
+        model.pretrain_dasp(12, log_interval=5)
+
+
 def test_load_refuses_settings_the_saved_networks_fix(hopper_dataset, tmp_path):
     make(RORL, hopper_dataset).save(tmp_path / "model")
     with pytest.raises(ValueError, match="n_critics=5: the saved model was built with n_critics=2"):

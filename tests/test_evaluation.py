@@ -281,6 +281,12 @@ def test_continuing_fills_the_normalised_scores_refuses_uneven_rows_and_warns_of
              successes=[[True, False]])  # fmt: skip
     with pytest.raises(ValueError, match=r"uneven.npz: successes has not one row per evaluation \(3\)"):
         continued.load_evaluations(str(tmp_path / "uneven.npz"), until=4)
+    # a file with normalised scores, continued without reference scores, would lose them at its next write
+    np.savez(tmp_path / "scored.npz", timesteps=[2], results=returns[:1], ep_lengths=np.full((1, 2), 5),
+             normalized_results=expected[:1])  # fmt: skip
+    unscored = NormalizedEvalCallback(Monitor(pendulum()), n_eval_episodes=1, eval_freq=1, verbose=0)
+    with pytest.raises(ValueError, match=r"scored.npz holds normalised scores, .* pass dataset= or ref_min_score="):
+        unscored.load_evaluations(str(tmp_path / "scored.npz"), until=4)
     model.num_timesteps = 6  # the stopped run saved its best model at step 6, an evaluation that is dropped
     (tmp_path / "best").mkdir()
     model.save(tmp_path / "best" / "best_model.zip")

@@ -366,7 +366,8 @@ def test_unknown_format_is_refused(train, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main([str(train("SACN")), "--format", "tflite"])
     assert exit_info.value.code == 2 and "'tflite'" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="Unknown export format 'tflite'"):  # not written into the metadata
+    # refused before anything is written into the metadata
+    with pytest.raises(ValueError, match="format='tflite' is not one of 'onnx', 'torchscript'"):
         export_metadata(load_model(train("SACN")), format="tflite")
     assert not list(tmp_path.iterdir())
 

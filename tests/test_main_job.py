@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.helpers import collect
+
 MAIN_JOB = Path(__file__).resolve().parents[1] / "scripts" / "main_job.py"
 TINY = ["--steps", "30", "--pretrain-steps", "20", "--collect", "1000", "--episodes", "2"]
 
@@ -35,6 +37,25 @@ def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
 
     again = run_main_job(tmp_path / "a", tmp_path / "minari-a")
     assert again.returncode != 0 and f"{tmp_path / 'a'}.zip exists" in again.stderr
-    other_size = run_main_job(tmp_path / "c", tmp_path / "minari-a", "--collect", "2000", "--steps", "1")
+    # the data built earlier, and every setting of the job's own
+    flags = ["--alpha", "0.5", "--forward-model", "latent", "--num-samples", "1", "--precision", "fp32", "--seed", "1"]
+    other_size = run_main_job(tmp_path / "c", tmp_path / "minari-a", "--collect", "2000", "--steps", "1", *flags)
     assert other_size.returncode == 0, other_size.stderr
     assert "built earlier with 1000 transitions, not --collect 2000: it is used as it is" in other_size.stdout
+    assert f"Saved the model to {tmp_path / 'c'}.zip and this summary to {tmp_path / 'c'}.json" in other_size.stdout
+    summary = json.loads((tmp_path / "c.json").read_text())
+    assert summary["settings"] == (
+        "preset hopper-medium with num_samples=1, dasp_alpha=0.5, dasp_forward_model='latent'"
+    )
+    assert summary["precision"] == "fp32" and summary["gradient_steps"] == 1
+
+
+def test_main_job_refuses_what_it_cannot_evaluate_before_training(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    collect("Pendulum-v1", "test/pendulum/random-v0", n_steps=50)
+    other_env = run_main_job(tmp_path / "p", tmp_path / "minari", "--dataset", "test/pendulum/random-v0")
+    assert other_env.returncode != 0
+    assert "--dataset test/pendulum/random-v0: its environment is Pendulum-v1, while the job" in other_env.stderr
+    no_episodes = run_main_job(tmp_path / "q", tmp_path / "minari", "--episodes", "0")
+    assert no_episodes.returncode != 0 and "--episodes 0: the job evaluates its model" in no_episodes.stderr
+    assert not any(tmp_path.glob("*.zip"))

@@ -18,6 +18,7 @@ from sb3_dasp.presets import (
     PRESET_NAMES,
     apply_preset,
     default_dataset,
+    other_dataset,
     preset,
 )
 
@@ -248,9 +249,11 @@ def test_paper_alpha_and_sigma_aliases():
 
 
 def test_unknown_names_and_algorithms_are_refused():
-    with pytest.raises(ValueError, match=r"'hopper-meduim'.*Did you mean 'hopper-medium'\?.*walker2d-expert"):
+    with pytest.raises(
+        ValueError, match=r"preset='hopper-meduim' is not one of .*'walker2d-medium-oos'\. Did you mean 'hopper-medium'\?"
+    ):
         preset("hopper-meduim")
-    with pytest.raises(ValueError, match=r"'sacn'.*Valid: rorl, dasp"):
+    with pytest.raises(ValueError, match=r"algo='sacn' is not one of 'rorl', 'dasp'\."):
         preset("hopper-medium", "sacn")
     with pytest.raises(ValueError, match=r"'rorl'"):
         preset("hopper-medium", "rorl", alpha=0.1)
@@ -263,9 +266,9 @@ def test_unknown_names_and_algorithms_are_refused():
     with pytest.raises(ValueError, match=r"'ant-medium'"):
         default_dataset("ant-medium")
     for name in (5, None):  # no string: refused alike, not a TypeError of the name search
-        with pytest.raises(ValueError, match=rf"Unknown preset {name!r}\. Valid: halfcheetah-random"):
+        with pytest.raises(ValueError, match=rf"preset={name!r} is not one of 'halfcheetah-random'"):
             preset(name)  # type: ignore[arg-type]
-        with pytest.raises(ValueError, match=rf"Unknown preset {name!r}"):
+        with pytest.raises(ValueError, match=rf"preset={name!r} is not one of"):
             default_dataset(name)  # type: ignore[arg-type]
 
 
@@ -276,6 +279,20 @@ def test_default_dataset():
     assert default_dataset("hopper-medium-expert") == "local/hopper/medium-expert-v0"
     assert default_dataset("walker2d-random") == "local/walker2d/random-v0"
     assert default_dataset("walker2d-medium-oos") == "mujoco/walker2d/medium-v0"
+
+
+def test_other_dataset():
+    """True only for an id of another standard preset's dataset, whatever its namespace and version."""
+    assert not other_dataset("hopper-medium", "mujoco/hopper/medium-v0")
+    assert not other_dataset("hopper-medium", "local/hopper/medium-v2")
+    assert not other_dataset("hopper-medium-oos", "mujoco/hopper/medium-v0")  # the perturbed settings' data
+    assert other_dataset("hopper-medium-replay", "mujoco/hopper/medium-v0")
+    assert other_dataset("walker2d-medium", "bench1m/hopper/medium-v0")
+    assert other_dataset("hopper-medium", "mujoco/hopper/expert-v0")
+    for unjudged in ("local/hopper/medium-200000-v0", "test/hopper/refs-v0", "hopper-medium", "x/hopper/medium-oos-v0"):
+        assert not other_dataset("hopper-expert", unjudged)
+    with pytest.raises(ValueError, match="preset='hopper-mediun' is not one of"):
+        other_dataset("hopper-mediun", "mujoco/hopper/medium-v0")
 
 
 def test_apply_preset():

@@ -289,6 +289,15 @@ def test_sample_batch_actor_pass_and_entropy_coefficient(hopper):
         model._train_stats["ent_coef_loss"], (-(log_alpha * (log_prob[:BATCH] + target_entropy)).mean()), **TOL
     )
 
+    # update_ent_coef=False (for measuring a step without taking it): the coefficient and its optimizer stay
+    optimizer_state = copy.deepcopy(model.ent_coef_optimizer.state_dict())
+    log_alpha = model.log_ent_coef.detach().clone()
+    measured = model._sample_batch(BATCH, update_ent_coef=False)
+    assert th.equal(model.log_ent_coef.detach(), log_alpha) and th.equal(measured.ent_coef, log_alpha.exp())
+    after = model.ent_coef_optimizer.state_dict()
+    assert after["state"][0]["step"] == optimizer_state["state"][0]["step"]
+    assert th.equal(after["state"][0]["exp_avg"], optimizer_state["state"][0]["exp_avg"])
+
 
 def test_sacn_td_term(hopper):
     """td: every member regressed to r + gamma (1 - done) (min_i Q'_i(s', a') - alpha log pi(a'|s')); MSE over the
@@ -533,6 +542,11 @@ def test_uncertainty_weight_schedule(hopper):
     assert "ood" in decayed.compute_critic_loss(batch)
     decayed._n_updates = 2
     assert decayed.uncertainty_weight() == 0.0 and "ood" not in decayed.compute_critic_loss(batch)
+    # trained past the decay, the logged statistics are the last step's: no ood term, no beta
+    decayed._n_updates = 0
+    decayed.learn(3)
+    assert {"td_loss", "critic_loss"} <= set(decayed._train_stats)
+    assert not {"ood_loss", "ood_beta"} & set(decayed._train_stats)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ import inspect
 import os
 import subprocess
 import sys
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -299,6 +300,14 @@ def test_preset_key_is_expanded(tmp_path: Path) -> None:
         manager(tmp_path, "sacn")._preprocess_hyperparams(dict(hyperparams))
     with pytest.raises(ValueError, match="hopper-mediun"):
         manager(tmp_path)._preprocess_hyperparams({**hyperparams, "preset": "hopper-mediun"})
+    # -params that change the preset alone keep the YAML file's dataset: named, it is another preset's
+    other = {"dataset": "mujoco/hopper/medium-v0", "n_timesteps": 10, "preset": "hopper-medium-replay"}
+    match = "preset='hopper-medium-replay' holds the settings of local/hopper/medium-replay-v0, but the run trains on"
+    with pytest.warns(UserWarning, match=match):
+        manager(tmp_path)._preprocess_hyperparams(dict(other))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        manager(tmp_path)._preprocess_hyperparams({**other, "dataset": "bench/hopper/medium-replay-v1"})
 
 
 @pytest.mark.parametrize("budget", ["0", "-5"])

@@ -74,16 +74,25 @@ def os_error_hint(error: OSError) -> str:
     return error.strerror or text or type(error).__name__
 
 
-def write_error(path: PathLike, error: OSError, what: str = "write") -> AtomicWriteError:
+def write_error(
+    path: PathLike,
+    error: OSError,
+    what: str = "write",
+    error_class: type[AtomicWriteError] = AtomicWriteError,
+    note: str = "",
+) -> AtomicWriteError:
     """
     Build an :class:`AtomicWriteError` for a failed write of ``path`` that says what happened and what to do.
 
     :param path: The file (or folder) that could not be written.
     :param error: The OS error raised by the write.
-    :param what: The verb of the message (``"write"``, ``"create"``, ...).
+    :param what: The verb of the message (``"write"``, ``"create"``, ...), with what it acts on besides ``path``.
+    :param error_class: The class of the error, :class:`AtomicWriteError` or a subclass.
+    :param note: A sentence added to the message (what was left as it was).
     :return: The error, to raise ``from error``.
     """
-    wrapped = AtomicWriteError(f"Could not {what} {path}: {os_error_hint(error)} ({type(error).__name__}: {error}).")
+    message = f"Could not {what} {path}: {os_error_hint(error)} ({type(error).__name__}: {error})."
+    wrapped = error_class(f"{message} {note}" if note else message)
     wrapped.errno, wrapped.strerror, wrapped.filename = error.errno, error.strerror, str(path)
     return wrapped
 

@@ -67,7 +67,11 @@ class EnsembleLinear(nn.Module):
         return th.baddbmm(self.bias, x, self.weight)
 
     def forward_fp32(self, x: th.Tensor) -> th.Tensor:
-        """The layer in float32, outside any autocast region, whatever the dtype of ``x`` (for output layers)."""
+        """The layer in float32, outside any autocast region, whatever the dtype of ``x`` (for output layers).
+
+        :param x: (n_members, batch, in_features)
+        :return: (n_members, batch, out_features), float32
+        """
         with th.autocast(device_type=x.device.type, enabled=False):
             if x.dtype == th.float32:
                 return th.baddbmm(self.bias, x, self.weight)

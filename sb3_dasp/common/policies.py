@@ -17,6 +17,7 @@ from torch import nn
 
 from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS, EnsembleLinear, VectorizedCritic
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
+from sb3_dasp.common.validation import check_choice
 
 #: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_NET_ARCH = [256, 256, 256]
@@ -261,8 +262,7 @@ class OfflineSACPolicy(SACPolicy):
                 "training has none of, so they are ignored (the actor's log std is bounded by log_std_bounds)",
                 stacklevel=2,
             )
-        if weight_init not in WEIGHT_INITS:
-            raise ValueError(f"weight_init={weight_init!r} is not one of {WEIGHT_INITS}")
+        check_choice("weight_init", weight_init, WEIGHT_INITS)
         _check_net_arch(net_arch)
         for name, value, base, kind in (
             ("activation_fn", activation_fn, nn.Module, "torch.nn.Module class, e.g. torch.nn.Tanh"),

@@ -7,6 +7,8 @@ import functools
 
 import torch as th
 
+from sb3_dasp.common.validation import check_choice
+
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
@@ -45,8 +47,7 @@ def check_precision(precision: str) -> None:
     :param precision: the argument
     :raises ValueError: naming the value and the choices
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision={precision!r} is not one of {PRECISIONS}")
+    check_choice("precision", precision, PRECISIONS)
 
 
 def resolve_precision(precision: str, device: th.device) -> str:

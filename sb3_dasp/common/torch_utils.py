@@ -46,7 +46,14 @@ def fp32_output(layer: nn.Module, x: th.Tensor) -> th.Tensor:
 
 def kl_diag_normal(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_std_q: th.Tensor) -> th.Tensor:
     """Closed-form ``KL(N(mean_p, std_p^2) || N(mean_q, std_q^2))`` of diagonal Gaussians, summed over the last
-    dimension."""
+    dimension.
+
+    :param mean_p: the first Gaussian's mean, (..., dim)
+    :param log_std_p: its log standard deviation
+    :param mean_q: the second Gaussian's mean, broadcastable to ``mean_p``
+    :param log_std_q: its log standard deviation
+    :return: the KL, (...)
+    """
     var_ratio = th.exp(2 * (log_std_p - log_std_q))
     mahalanobis = ((mean_p - mean_q) * th.exp(-log_std_q)) ** 2
     return 0.5 * (var_ratio + mahalanobis - 1.0).sum(-1) + (log_std_q - log_std_p).sum(-1)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
+from collections.abc import Collection
 from typing import Any
 
 
@@ -32,6 +34,21 @@ def check_number(
         raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
     if (low is not None and (value < low or (low_open and value == low))) or (high is not None and value > high):
         raise ValueError(f"{name}={value!r} must be {kind}{_range(low, high, low_open)}")
+
+
+def check_choice(name: str, value: Any, choices: Collection[str]) -> None:
+    """Refuse a value that is not one of ``choices``.
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :param choices: the values allowed
+    :raises ValueError: naming the argument, its value, the closest choice (for a string) and every choice
+    """
+    if isinstance(value, str) and value in choices:
+        return
+    close = difflib.get_close_matches(value, choices, n=1) if isinstance(value, str) else []
+    hint = f" Did you mean {close[0]!r}?" if close else ""
+    raise ValueError(f"{name}={value!r} is not one of {', '.join(map(repr, choices))}.{hint}")
 
 
 def check_bool(name: str, value: Any, allow_none: bool = False) -> None:

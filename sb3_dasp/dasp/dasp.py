@@ -11,6 +11,7 @@ from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import configure_logger
 from tqdm.rich import tqdm
 
+from sb3_dasp.common.offline_sac import FINITE_CHECK_INTERVAL, NonFiniteTrainingError
 from sb3_dasp.common.precision import autocast
 from sb3_dasp.common.torch_utils import frozen
 from sb3_dasp.common.validation import check_bool, check_kwargs, check_number
@@ -237,9 +238,18 @@ class DASP(RORL):
         model = self.policy.dasp_model
         model.requires_grad_(True)
         model.train()
+        check_interval = log_interval or FINITE_CHECK_INTERVAL
         for step in tqdm(range(n_steps), desc="DASP pretraining", disable=not progress_bar):
             terms = self._dasp_update(self.replay_buffer.sample(self.batch_size))
-            if log_interval is not None and ((step + 1) % log_interval == 0 or step + 1 == n_steps):
+            if (step + 1) % check_interval != 0 and step + 1 != n_steps:
+                continue
+            if not bool(th.isfinite(terms.total).all()):
+                raise NonFiniteTrainingError(
+                    f"DASP pretraining step {int(model.n_updates.item())}: the DASP model's loss is not finite. "
+                    f"Likely causes: the state scale, or its learning rate (dasp_learning_rate="
+                    f"{self.policy.dasp_learning_rate:g} in policy_kwargs) too large for it"
+                )
+            if log_interval is not None:
                 for name in model.term_names:
                     self.logger.record(f"dasp/{name}", getattr(terms, name).mean().item())
                 self.logger.record("dasp/loss", terms.total.mean().item())

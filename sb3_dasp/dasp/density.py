@@ -10,7 +10,7 @@ import torch as th
 from torch import nn
 
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output, kl_diag_normal
-from sb3_dasp.common.validation import check_number
+from sb3_dasp.common.validation import check_choice, check_number
 
 if TYPE_CHECKING:
     from sb3_dasp.dasp.authors_model import AuthorsLossTerms
@@ -307,8 +307,7 @@ class DASPModel(BaseDASPModel):
         self.obs_dim, self.action_dim, self.hidden_dim = obs_dim, action_dim, hidden_dim
         self.z_dim = 2 * action_dim if z_dim is None else z_dim
         self._check_sizes()
-        if forward_model not in FORWARD_MODELS:
-            raise ValueError(f"forward_model={forward_model!r} is not one of {FORWARD_MODELS}")
+        check_choice("forward_model", forward_model, FORWARD_MODELS)
         self.forward_model = forward_model
         self.q_psi = GaussianHead(obs_dim, hidden_dim, self.z_dim)
         self.q_theta = GaussianHead(obs_dim + action_dim, hidden_dim, self.z_dim)

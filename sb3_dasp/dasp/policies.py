@@ -19,7 +19,7 @@ from sb3_dasp.common.policies import (
     NormalizedFlattenExtractor,
     OfflineSACPolicy,
 )
-from sb3_dasp.common.validation import check_bool, check_number
+from sb3_dasp.common.validation import check_bool, check_choice, check_number
 from sb3_dasp.dasp.authors_model import AUTHORS_BETA, AuthorsDASPModel
 from sb3_dasp.dasp.density import DASP_MODELS, DEFAULT_FORWARD_MODEL, FORWARD_MODELS, BaseDASPModel, DASPModel
 
@@ -103,10 +103,9 @@ class DASPPolicy(OfflineSACPolicy):
         dasp_beta: float | None = None,
         dasp_normalize_states: bool = True,
     ):
-        if dasp_model not in DASP_MODELS:
-            raise ValueError(f"dasp_model={dasp_model!r} is not one of {DASP_MODELS}")
-        if dasp_forward_model is not None and dasp_forward_model not in FORWARD_MODELS:  # under the name passed
-            raise ValueError(f"dasp_forward_model={dasp_forward_model!r} is not one of {FORWARD_MODELS}")
+        check_choice("dasp_model", dasp_model, DASP_MODELS)
+        if dasp_forward_model is not None:  # checked under the name passed
+            check_choice("dasp_forward_model", dasp_forward_model, FORWARD_MODELS)
         if dasp_model == "authors" and dasp_forward_model not in (None, "latent"):
             raise ValueError(
                 f"dasp_forward_model={dasp_forward_model!r} is for the paper's DASP model: the authors' model "

@@ -34,7 +34,7 @@ from minari import MinariDataset
 from minari.namespace import create_namespace, list_local_namespaces
 from minari.storage import get_dataset_path
 
-from sb3_dasp.common.atomic import AtomicWriteError, fsync_folder, os_error_hint, process_alive
+from sb3_dasp.common.atomic import AtomicWriteError, fsync_folder, process_alive, write_error
 from sb3_dasp.common.validation import check_bool
 from sb3_dasp.datasets.loading import DatasetIntegrityError, check_dataset_files, check_dataset_id
 
@@ -80,15 +80,12 @@ def dataset_exists(dataset_id: str) -> bool:
     return (dataset_path(dataset_id) / "data").is_dir()
 
 
-def _write_error(path: str | os.PathLike, error: OSError, dataset_id: str) -> DatasetWriteError:
-    """A :class:`DatasetWriteError` naming the path, the cause and the dataset."""
+def _write_error(path: str | os.PathLike, error: OSError, dataset_id: str) -> AtomicWriteError:
+    """A :class:`DatasetWriteError` naming the path (the error's file where it names one), the cause and the
+    dataset."""
+    note = "Nothing was published: a previous version of the dataset, if any, is unchanged."
     path = getattr(error, "filename", None) or path
-    wrapped = DatasetWriteError(
-        f"Could not write dataset {dataset_id!r} at {path}: {os_error_hint(error)} ({type(error).__name__}: {error}). "
-        "Nothing was published: a previous version of the dataset, if any, is unchanged."
-    )
-    wrapped.errno, wrapped.strerror, wrapped.filename = error.errno, error.strerror, str(path)
-    return wrapped
+    return write_error(path, error, f"write dataset {dataset_id!r} at", DatasetWriteError, note)
 
 
 def _as_os_error(error: BaseException) -> OSError | None:

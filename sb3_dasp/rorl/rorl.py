@@ -152,7 +152,7 @@ class RORL(SACN):
         beta = self.uncertainty_weight()
         if self.q_ood_reg > 0 and beta > 0:
             terms["ood"] = self.q_ood_reg * self._ood_loss(batch, beta)
-            self._train_stats["ood_beta"] = th.tensor(beta)
+            self._train_stats["ood_beta"] = th.tensor(beta, device=self.device)
         return terms
 
     def _smoothing_pass(self, batch: TrainBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:

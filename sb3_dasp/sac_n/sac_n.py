@@ -74,6 +74,7 @@ class SACN(OfflineSAC):
         self._update_learning_rate(optimizers)
 
         for _ in range(gradient_steps):
+            self._train_stats.clear()  # this step's statistics only: a term not computed now is not logged
             batch = self._sample_batch(batch_size)
             actor_terms, critic_terms = self._step_losses(batch)
             actor_loss, critic_loss = actor_terms.total, critic_terms.total
