@@ -249,9 +249,8 @@ def test_paper_alpha_and_sigma_aliases():
 
 
 def test_unknown_names_and_algorithms_are_refused():
-    with pytest.raises(
-        ValueError, match=r"preset='hopper-meduim' is not one of .*'walker2d-medium-oos'\. Did you mean 'hopper-medium'\?"
-    ):
+    unknown = r"preset='hopper-meduim' is not one of .*'walker2d-medium-oos'\. Did you mean 'hopper-medium'\?"
+    with pytest.raises(ValueError, match=unknown):
         preset("hopper-meduim")
     with pytest.raises(ValueError, match=r"algo='sacn' is not one of 'rorl', 'dasp'\."):
         preset("hopper-medium", "sacn")
