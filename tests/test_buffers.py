@@ -121,3 +121,10 @@ def test_unbounded_actions_are_refused():
     dataset = collect("ToyChainUnbounded-v0", "test/chain/unbounded-v0", lambda obs, rng: rng.normal(size=1))
     with pytest.raises(ValueError, match="test/chain/unbounded-v0' has unbounded actions"):
         OfflineReplayBuffer.from_dataset(dataset)
+
+
+def test_actions_without_range_are_refused():
+    """A dimension with low == high cannot be scaled to [-1, 1]: refused, not turned into NaN actions."""
+    dataset = collect("ToyChainFixed-v0", "test/chain/fixed-v0", lambda obs, rng: np.zeros(1))
+    with pytest.raises(ValueError, match=r"test/chain/fixed-v0' has action dimensions \[0\] with high <= low"):
+        OfflineReplayBuffer.from_dataset(dataset)

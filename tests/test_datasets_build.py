@@ -231,6 +231,11 @@ def test_mix_subset_combine_exact() -> None:
     assert provenance["sources"] == ["local/pendulum/expert-v0", "local/pendulum/random-v0"]
     mix("local/pendulum/expert-v0", "local/pendulum/random-v0", "local/pendulum/mix1-v0", 0.7, size=1000, seed=1)
     assert not same_data("local/pendulum/mix-v0", "local/pendulum/mix1-v0")  # another seed draws other episodes
+    with pytest.raises(ValueError, match="expert_id and random_id are both 'local/pendulum/random-v0'"):
+        mix("local/pendulum/random-v0", "local/pendulum/random-v0", "local/pendulum/mix2-v0", 0.5, size=100)
+    collect("MountainCarContinuous-v0", "local/mountaincar/random-v0", size=100, n_envs=1, seed=0)
+    with pytest.raises(ValueError, match="recorded on Pendulum-v1 and local/mountaincar/random-v0 on Mountain"):
+        mix("local/pendulum/expert-v0", "local/mountaincar/random-v0", "local/pendulum/mix2-v0", 0.5, size=100)
 
     part = subset("local/pendulum/random-v0", "local/pendulum/part-v0", size=250, seed=1)
     subset("local/pendulum/random-v0", "local/pendulum/part2-v0", size=250, seed=1)
@@ -448,6 +453,8 @@ def test_hopper_recipe_checks_its_levels_and_checkpoints_before_writing(tmp_path
         hopper_recipe(folder, random_ratios=[0.7], **kwargs)
     with pytest.raises(ValueError, match=r"replay_steps=\(\) and no hopper-v5-125000-replay_buffer.pkl"):
         hopper_recipe(folder, random_ratios=[0.7], replay_steps=(), **kwargs)
+    with pytest.raises(ValueError, match="seed=4294967294 must be an integer"):  # expert-replay would take seed + 3
+        hopper_recipe(folder, random_ratios=[0.7], seed=2**32 - 2, **kwargs)
     shutil.copy(folder / "hopper-v5-125000.zip", folder / "hopper-v5-400000.zip")  # every checkpoint loads now
     save_to_pkl(folder / "hopper-v5-125000-replay_buffer.pkl", {"not": "a buffer"})
     with pytest.raises(ValueError, match="replay_buffer.pkl holds a dict, not an SB3 ReplayBuffer"):

@@ -210,6 +210,17 @@ def test_empty_dataset_rejected(chain_dataset):
         SACN("MlpPolicy", dataset=empty)
 
 
+def test_no_data_and_a_dataset_id_as_env_are_refused():
+    with pytest.raises(ValueError, match="SACN got neither env nor dataset: pass dataset="):
+        SACN("MlpPolicy")
+    with pytest.raises(
+        ValueError,
+        match="env='mujoco/hopper/medium-v0' looks like a Minari dataset id.*"
+        "pass it as dataset='mujoco/hopper/medium-v0'",
+    ):
+        SACN("MlpPolicy", "mujoco/hopper/medium-v0")
+
+
 def test_spaces_must_match(hopper_dataset):
     with pytest.raises(ValueError, match=r"observation space Box.*\(3,\).*does not match.*\(11,\)"):
         SACN("MlpPolicy", gym.make("Pendulum-v1"), dataset=hopper_dataset)

@@ -57,4 +57,5 @@ class PointMassEnv(gym.Env):
 gym.register("ToyChain-v0", entry_point="tests.toy_envs:ChainEnv")
 gym.register("ToyChainWide-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"action_high": 4.0})
 gym.register("ToyChainUnbounded-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"action_high": float("inf")})
+gym.register("ToyChainFixed-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"action_high": 0.0})  # low == high
 gym.register("ToyPointMass-v0", entry_point="tests.toy_envs:PointMassEnv", max_episode_steps=20)

@@ -162,6 +162,11 @@ class OfflineSAC(SAC):
                 f"normalize_observations=True with policy_kwargs['features_extractor_class']={extractor.__name__}: "
                 f"only a {NormalizedFlattenExtractor.__name__} (or a subclass) normalises; drop one of the two"
             )
+        if env is None and dataset is None and _init_setup_model:
+            raise ValueError(
+                f"{type(self).__name__} got neither env nor dataset: pass dataset=... (a Minari dataset id or object), "
+                "or env=... and call set_dataset before learn"
+            )
         self._check_env(env)
         self._dataset = None if dataset is None else resolve_dataset(dataset, download=download)
         if self._dataset is not None:
@@ -210,9 +215,14 @@ class OfflineSAC(SAC):
 
         :param env: the env passed to the constructor, ``load`` or ``set_env``
         """
+        name = type(self).__name__
+        if isinstance(env, str) and env.count("/") == 2:  # a gymnasium id has at most a namespace before one "/"
+            raise ValueError(
+                f"env={env!r} looks like a Minari dataset id, not a gymnasium one: pass it as dataset={env!r} "
+                "(the env then comes from the data)"
+            )
         if env is None or isinstance(env, str):
             return
-        name = type(self).__name__
         if not isinstance(env.action_space, spaces.Box):
             raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
         if isinstance(env, VecEnv) and env.num_envs != 1:

@@ -265,7 +265,7 @@ def check_spaces(dataset: MinariDataset) -> None:
     """Check that a dataset has spaces an MLP policy with continuous actions can learn from.
 
     :param dataset: the dataset
-    :raises ValueError: for non-Box or unbounded action spaces, or Dict/Tuple observation spaces
+    :raises ValueError: for non-Box, unbounded or empty-range action spaces, or Dict/Tuple observation spaces
     """
     if not isinstance(dataset.action_space, spaces.Box):
         raise ValueError(
@@ -276,6 +276,12 @@ def check_spaces(dataset: MinariDataset) -> None:
         raise ValueError(
             f"Dataset {dataset.id!r} has unbounded actions ({dataset.action_space}); the tanh actor acts within "
             "finite bounds: give the env's action space the finite range its actions take before collecting."
+        )
+    empty = np.flatnonzero(dataset.action_space.high <= dataset.action_space.low)
+    if empty.size:
+        raise ValueError(
+            f"Dataset {dataset.id!r} has action dimensions {empty.tolist()} with high <= low ({dataset.action_space}): "
+            "the actions are scaled to [-1, 1] by the range, so each dimension needs low < high."
         )
     if not isinstance(dataset.observation_space, spaces.Box):
         raise ValueError(

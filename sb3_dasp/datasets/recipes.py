@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sb3_dasp.common.validation import check_number
 from sb3_dasp.datasets.behavior import checkpoint_prefix, load_policy
 from sb3_dasp.datasets.publish import check_new_dataset_id
 from sb3_dasp.datasets.rollout import collect
@@ -59,6 +60,9 @@ def hopper_recipe(
     :param force: Replace existing datasets.
     :return: Dataset id of each level.
     """
+    check_number("size", size, 1, integer=True)
+    check_number("seed", seed, 0, 2**32 - 4, integer=True)  # the collections take seed to seed + 3
+    check_number("n_envs", n_envs, 1, integer=True)
     folder, prefix = Path(behavior_dir), checkpoint_prefix("Hopper-v5")  # the names train_behavior writes
     checkpoint = {steps: folder / f"{prefix}-{steps}.zip" for steps in {medium_steps, expert_steps, *replay_steps}}
     buffer = folder / f"{prefix}-{medium_steps}-replay_buffer.pkl"

@@ -106,7 +106,15 @@ def mix(
     check_number("size", size, 1, integer=True)
     check_number("seed", seed, 0, integer=True)
     check_new_dataset_id(dataset_id, force, [expert_id, random_id])
+    if expert_id == random_id:
+        raise ValueError(f"expert_id and random_id are both {expert_id!r}: mix two different datasets")
     expert, random = resolve_dataset(expert_id, download=False), resolve_dataset(random_id, download=False)
+    expert_env, random_env = (getattr(source.env_spec, "id", None) for source in (expert, random))
+    if expert_env != random_env:  # Walker2d and HalfCheetah, say, have the same spaces
+        raise ValueError(
+            f"{expert_id} was recorded on {expert_env} and {random_id} on {random_env}: mix datasets of the same "
+            "environment."
+        )
     n_random = round(random_ratio * size)
     for source, n in ((random, n_random), (expert, size - n_random)):
         if n > source.total_steps:
