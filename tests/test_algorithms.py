@@ -623,6 +623,13 @@ def test_load_refuses_settings_the_saved_networks_fix(hopper_dataset, tmp_path):
         tmp_path / "model", n_critics=2, q_ood_reg=0.25, dataset=hopper_dataset
     )  # what rl-zoo3's -i passes
     assert loaded.q_ood_reg == 0.25 and loaded.learn(2).num_timesteps == 2
+    with open(tmp_path / "model.zip", "rb") as file:  # a file object is checked alike, and read from where it was
+        with pytest.raises(ValueError, match="normalize_observations=True: the saved model was built with"):
+            RORL.load(file, normalize_observations=True)
+        with pytest.raises(ValueError, match="is a RORL model, not a SACN model"):
+            SACN.load(file)
+        assert file.tell() == 0
+        assert RORL.load(file, q_ood_reg=0.25).q_ood_reg == 0.25
 
 
 @algos

@@ -409,12 +409,12 @@ class OfflineSAC(SAC):
     def _check_zip(cls, path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any] | None:
         """Refuse a zip that is not a saved model of this algorithm, naming the file and what it holds.
 
-        :param path: the zip (a file object is left to SB3)
-        :return: the zip's ``data`` (None for a file object)
+        :param path: the zip, or a file object (one that cannot seek is left to SB3)
+        :return: the zip's ``data`` (None for a file object that cannot seek)
         """
-        if isinstance(path, io.IOBase):
+        if isinstance(path, io.IOBase) and not path.seekable():
             return None
-        file = saved_zip_path(path)
+        file = path if isinstance(path, io.IOBase) else saved_zip_path(path)
         data = read_saved_data(file)
         algorithm = data.get("algorithm")
         if algorithm != cls.__name__:
