@@ -212,10 +212,10 @@ def test_a_loaded_model_saved_again_keeps_the_streams_it_was_saved_with(hopper_d
     ],
 )
 def test_callbacks_that_need_rollouts_are_refused_before_the_first_step(hopper_dataset, tmp_path, callback, match):
-    model = make(SACN, hopper_dataset)
+    model = make(SACN, hopper_dataset).learn(3)
     with pytest.raises(ValueError, match=match):
         model.learn(10, callback=callback(tmp_path))
-    assert model.num_timesteps == 0 and not any(tmp_path.iterdir())
+    assert model.num_timesteps == 3 and not any(tmp_path.iterdir())  # the trained model's count is kept
 
 
 @algos

@@ -498,10 +498,10 @@ class OfflineSAC(SAC):
         total_timesteps = int(total_timesteps)
         check_bool("reset_num_timesteps", reset_num_timesteps)  # "False" would count as true and restart the count
         check_bool("progress_bar", progress_bar)
+        check_offline_callbacks(callback, type(self).__name__)  # before _setup_learn resets the step count
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
-        check_offline_callbacks(callback, type(self).__name__)
         if self._random_states is not None and not reset_num_timesteps:
             set_random_states(self._random_states)
         self._random_states = None  # only the first learn() after load() continues the saved streams

@@ -15,6 +15,7 @@ from stable_baselines3.common.callbacks import (
     EventCallback,
     StopTrainingOnMaxEpisodes,
 )
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 #: Settings that shape the networks or their inputs when the model is built: ``load`` refuses other values.
 BUILT_SETTINGS = ("n_critics", "normalize_observations")
@@ -137,10 +138,16 @@ def check_load_settings(cls: type, base: type, settings: dict[str, Any], changes
     construct({**settings, **changes})
 
 
-def _nested_callbacks(callback: BaseCallback | None) -> Iterator[BaseCallback]:
-    """A callback and every callback inside it: a ``CallbackList``'s, an ``EventCallback``'s (``EvalCallback``'s
-    ``callback_after_eval``) and ``EvalCallback``'s ``callback_on_new_best``."""
+def _nested_callbacks(callback: MaybeCallback) -> Iterator[BaseCallback]:
+    """A callback and every callback inside it: a list's, a ``CallbackList``'s, an ``EventCallback``'s
+    (``EvalCallback``'s ``callback_after_eval``) and ``EvalCallback``'s ``callback_on_new_best``."""
     if callback is None:
+        return
+    if isinstance(callback, list):
+        for child in callback:
+            yield from _nested_callbacks(child)
+        return
+    if not isinstance(callback, BaseCallback):  # a plain function, which SB3 wraps: it holds no callback
         return
     yield callback
     if isinstance(callback, CallbackList):
@@ -151,11 +158,11 @@ def _nested_callbacks(callback: BaseCallback | None) -> Iterator[BaseCallback]:
     yield from _nested_callbacks(getattr(callback, "callback_on_new_best", None))
 
 
-def check_offline_callbacks(callback: BaseCallback, name: str) -> None:
+def check_offline_callbacks(callback: MaybeCallback, name: str) -> None:
     """Refuse, before the first gradient step, the SB3 callbacks that need what offline training has none of: a
     replay buffer to save, or episodes to count.
 
-    :param callback: ``learn()``'s callback, as ``_setup_learn`` made it
+    :param callback: ``learn()``'s callback, as passed (None, a callback, a list of them, or a function)
     :param name: the algorithm's name, for the message
     :raises ValueError: naming the callback and the fix
     """
