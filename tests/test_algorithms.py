@@ -22,10 +22,11 @@ from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineActor, OfflineSACPolicy
 from sb3_dasp.common.precision import resolve_precision
-from tests.helpers import collect
+from tests.helpers import HOPPER_REFS, collect
 
 #: Tiny settings of each algorithm (two perturbations per state for the RORL terms).
 SMALL: dict[str, Any] = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
@@ -325,6 +326,26 @@ def test_normalized_observations_are_saved_and_used(algo, hopper_dataset):
     np.testing.assert_allclose(extractor.obs_mean.numpy(), mean)
     np.testing.assert_allclose(extractor.obs_std.numpy(), std)
     assert th.equal(model.critic.features_extractor.obs_mean, extractor.obs_mean)
+
+
+def test_a_trained_model_keeps_its_normalisation_statistics_on_another_dataset(hopper_dataset):
+    """A model that has not trained takes a new dataset's statistics; a trained one keeps those its networks learned
+    with, also after a learn() that counted from zero again (learn(0) resets num_timesteps)."""
+    other = collect("Hopper-v5", "test/hopper/other-v0", n_steps=300, seed=7, **HOPPER_REFS)
+    other_mean = OfflineReplayBuffer.from_dataset(other).observation_stats()[0]
+    fresh = make(SACN, hopper_dataset, normalize_observations=True)
+    fresh.set_dataset(other)
+    np.testing.assert_allclose(fresh.actor.features_extractor.obs_mean.numpy(), other_mean)
+    model = make(SACN, hopper_dataset, normalize_observations=True)
+    trained_with = model.actor.features_extractor.obs_mean.clone()
+    assert not th.allclose(trained_with, th.as_tensor(other_mean))
+    model.learn(5)
+    model.learn(0)
+    assert model.num_timesteps == 0
+    model.set_dataset(other)
+    assert model.replay_buffer is not None and model.replay_buffer.size() == other.total_steps
+    assert th.equal(model.actor.features_extractor.obs_mean, trained_with)
+    assert th.equal(model.critic.features_extractor.obs_mean, trained_with)
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16", "auto"])

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import minari
 import numpy as np
 import pytest
 import torch as th
+from minari.data_collector import EpisodeBuffer
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
@@ -247,6 +250,57 @@ def test_mix_subset_combine_exact() -> None:
     both = combine(["local/pendulum/random-v0", "local/pendulum/expert-v0"], "local/pendulum/both-v0")
     assert both.total_steps == 1600
     assert both.storage.metadata["provenance"]["sources"] == ["local/pendulum/random-v0", "local/pendulum/expert-v0"]
+
+
+def test_made_datasets_keep_their_sources_environment_settings() -> None:
+    """subset, mix and combine record their sources' environment spec (a non-default ``g`` stays), and refuse, before
+    any work, sources recorded with other settings or with no spec."""
+    collector = minari.DataCollector(gym.make("Pendulum-v1", g=5.0, max_episode_steps=50))
+    collector.reset(seed=0)
+    collector.action_space.seed(0)
+    for _ in range(100):
+        *_, terminated, truncated, _ = collector.step(collector.action_space.sample())
+        if terminated or truncated:
+            collector.reset()
+    source = collector.create_dataset("local/pendulum/g5-v0", algorithm_name="random")
+    part = subset("local/pendulum/g5-v0", "local/pendulum/g5-part-v0", size=60)
+    assert part.env_spec is not None and part.env_spec.kwargs == {"g": 5.0}
+    assert part.env_spec == source.env_spec  # and the evaluation environment is made with it
+    assert json.loads(part.storage.metadata["eval_env_spec"])["kwargs"] == {"g": 5.0}
+    assert mix("local/pendulum/g5-v0", "local/pendulum/g5-part-v0", "local/pendulum/g5-mix-v0", 0.5, 80).env_spec == (
+        source.env_spec
+    )
+
+    collect("Pendulum-v1", "local/pendulum/random-v0", size=100, n_envs=1)  # the registered g=10
+    other = r"recorded on Pendulum-v1 with different settings, kwargs \{'g': 5.0\} and \{\}"
+    with pytest.raises(ValueError, match=other):
+        mix("local/pendulum/g5-v0", "local/pendulum/random-v0", "local/pendulum/none-v0", 0.5, size=100)
+    with pytest.raises(ValueError, match=other):
+        combine(["local/pendulum/g5-v0", "local/pendulum/random-v0"], "local/pendulum/none-v0")
+
+    empty = np.zeros(3, dtype=np.float32)
+    episode = EpisodeBuffer(
+        observations=np.zeros((4, 3), dtype=np.float32),
+        actions=np.zeros((3, 1), dtype=np.float32),
+        rewards=empty,
+        terminations=empty.astype(bool),
+        truncations=np.array([False, False, True]),
+    )
+    spaces_of = gym.make("Pendulum-v1")
+    with pytest.warns(UserWarning, match="env_spec is None"):
+        minari.create_dataset_from_buffers(
+            "local/pendulum/nospec-v0",
+            [episode],
+            env=None,
+            observation_space=spaces_of.observation_space,
+            action_space=spaces_of.action_space,
+            algorithm_name="none",
+        )
+    with pytest.raises(ValueError, match="local/pendulum/nospec-v0 records no environment spec"):
+        subset("local/pendulum/nospec-v0", "local/pendulum/none-v0", size=2)
+    with pytest.raises(ValueError, match="nospec-v0 was recorded on None and local/pendulum/random-v0 on Pendulum-v1"):
+        mix("local/pendulum/nospec-v0", "local/pendulum/random-v0", "local/pendulum/none-v0", 0.5, size=2)
+    assert "local/pendulum/none-v0" not in minari.list_local_datasets()
 
 
 def test_every_transform_and_its_options_from_the_command_line(behavior: Path, tmp_path: Path) -> None:

@@ -318,8 +318,9 @@ class OfflineSAC(SAC):
         return [*super()._excluded_save_params(), "_dataset", "_train_stats"]
 
     def _fill_buffer(self, dataset: MinariDataset) -> None:
-        """Load the dataset into the offline buffer (a refused one leaves the buffer as it was); a fresh model also
-        takes its normalisation statistics."""
+        """Load the dataset into the offline buffer (a refused one leaves the buffer as it was); a model that has
+        made no gradient step yet also takes its normalisation statistics (a trained one keeps those its networks
+        learned with, however its step count was reset since)."""
         buffer = OfflineReplayBuffer.from_dataset(dataset, device=self.device)  # refuses empty or non-finite data
         if self.batch_size > buffer.size():
             raise ValueError(
@@ -327,7 +328,7 @@ class OfflineSAC(SAC):
                 f"({buffer.size()} transitions): pass a smaller batch_size"
             )
         self.replay_buffer = buffer
-        if self.normalize_observations and self.num_timesteps == 0:
+        if self.normalize_observations and self._n_updates == 0:
             self.policy.set_observation_stats(*self.replay_buffer.observation_stats())
 
     def set_dataset(self, dataset: str | MinariDataset, download: bool = True) -> None:

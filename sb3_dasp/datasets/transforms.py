@@ -1,8 +1,8 @@
 """New datasets from existing data: mixes, subsets and concatenations of datasets, and SB3 replay buffers.
 
 Each result is written aside and published only once complete and verified (:mod:`sb3_dasp.datasets.publish`).
-A dataset made from others takes the first source's environment and reference scores and names its sources in
-its provenance.
+A dataset made from others takes its sources' environment (their spec: the id and the settings they were recorded
+with), the first source's reference scores, and names its sources in its provenance.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import gymnasium as gym
 import minari
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 from minari.dataset.minari_storage import MinariStorage
@@ -61,14 +62,47 @@ def take_transitions(dataset: MinariDataset, n_transitions: int, seed: int = 0) 
             return
 
 
+def _source_env_spec(sources: Sequence[MinariDataset]) -> EnvSpec | None:
+    """
+    The environment spec the sources were recorded with, as :func:`minari.combine_datasets` takes it (the longest
+    ``max_episode_steps``), or a ValueError that names the sources and what differs.
+    """
+    specs = [source.env_spec for source in sources]
+    for source, spec in zip(sources[1:], specs[1:], strict=True):
+        first, ours = sources[0], specs[0]
+        if (spec is None) != (ours is None) or getattr(spec, "id", None) != getattr(ours, "id", None):
+            raise ValueError(  # Walker2d and HalfCheetah, say, have the same spaces
+                f"{first.id} was recorded on {getattr(ours, 'id', None)} and {source.id} on "
+                f"{getattr(spec, 'id', None)}: use datasets of the same environment."
+            )
+        if spec is not None and ours is not None and spec.kwargs != ours.kwargs:
+            raise ValueError(
+                f"{first.id} and {source.id} were recorded on {spec.id} with different settings, kwargs {ours.kwargs} "
+                f"and {spec.kwargs}: use datasets of the same environment settings."
+            )
+    return validate_datasets_to_combine(list(sources))  # the rest of the spec (e.g. its wrappers) must match too
+
+
+def _writer_env_spec(sources: Sequence[MinariDataset]) -> EnvSpec:
+    """:func:`_source_env_spec`, which must be a spec: the new dataset's evaluation environment."""
+    env_spec = _source_env_spec(sources)
+    if env_spec is None:
+        raise ValueError(f"{sources[0].id} records no environment spec: a dataset made from it could not be evaluated.")
+    return env_spec
+
+
 def _source_writer(
-    sources: Sequence[MinariDataset], stage: StagedDataset, provenance: dict[str, Any], description: str
+    sources: Sequence[MinariDataset],
+    env_spec: EnvSpec,
+    stage: StagedDataset,
+    provenance: dict[str, Any],
+    description: str,
 ) -> DatasetWriter:
-    """A writer of a dataset made from others, with the first one's environment and reference scores."""
+    """A writer of a dataset made from others, with their environment spec and the first one's reference scores."""
     metadata = sources[0].storage.metadata
     return DatasetWriter(
         stage,
-        sources[0].env_spec.id,
+        env_spec,
         provenance={**provenance, "sources": [source.id for source in sources]},
         description=description,
         algorithm_name=provenance["procedure"],
@@ -109,12 +143,7 @@ def mix(
     if expert_id == random_id:
         raise ValueError(f"expert_id and random_id are both {expert_id!r}: mix two different datasets")
     expert, random = resolve_dataset(expert_id, download=False), resolve_dataset(random_id, download=False)
-    expert_env, random_env = (getattr(source.env_spec, "id", None) for source in (expert, random))
-    if expert_env != random_env:  # Walker2d and HalfCheetah, say, have the same spaces
-        raise ValueError(
-            f"{expert_id} was recorded on {expert_env} and {random_id} on {random_env}: mix datasets of the same "
-            "environment."
-        )
+    env_spec = _writer_env_spec([expert, random])  # before any work: the same environment, with the same settings
     n_random = round(random_ratio * size)
     for source, n in ((random, n_random), (expert, size - n_random)):
         if n > source.total_steps:
@@ -127,6 +156,7 @@ def mix(
     with staged_dataset(dataset_id, force, [expert_id, random_id]) as stage:
         writer = _source_writer(
             [expert, random],
+            env_spec,
             stage,
             {"procedure": "mix", "random_ratio": random_ratio, "size": size, "n_random": n_random, "seed": seed},
             f"{size} transitions: {n_random} from {random_id} (ratio {random_ratio}) and {size - n_random} from "
@@ -154,6 +184,7 @@ def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, 
     check_number("size", size, 1, integer=True)
     check_number("seed", seed, 0, integer=True)
     source = resolve_dataset(source_id, download=False)
+    env_spec = _writer_env_spec([source])
     if size > source.total_steps:
         raise ValueError(
             f"size={size} must be positive and at most the {source.total_steps} transitions of {source_id}: "
@@ -162,6 +193,7 @@ def subset(source_id: str, dataset_id: str, size: int = 200_000, seed: int = 0, 
     with staged_dataset(dataset_id, force, [source_id]) as stage:
         writer = _source_writer(
             [source],
+            env_spec,
             stage,
             {"procedure": "subset", "size": size, "seed": seed},
             f"{size} transitions of {source_id}, whole episodes drawn with seed {seed}.",
@@ -186,7 +218,7 @@ def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> 
         raise ValueError(f"source_ids={source_ids!r} must be a list of dataset ids, e.g. [medium_id, expert_id]")
     check_new_dataset_id(dataset_id, force, source_ids)
     sources = [resolve_dataset(source_id, download=False) for source_id in source_ids]
-    env_spec = validate_datasets_to_combine(sources)  # what minari.combine_datasets checks
+    env_spec = _source_env_spec(sources)  # what minari.combine_datasets checks, with clearer messages
     metadata = sources[0].storage.metadata
     with staged_dataset(dataset_id, force, source_ids) as stage:
         # minari.combine_datasets, written in the staging folder instead of at the id's place

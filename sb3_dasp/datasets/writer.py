@@ -12,6 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 import minari
+from gymnasium.envs.registration import EnvSpec
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 from minari.dataset.minari_storage import MinariStorage
@@ -22,7 +23,7 @@ from sb3_dasp.datasets.publish import StagedDataset
 def new_storage(
     data_path: str | Path,
     dataset_id: str,
-    env_id: str,
+    env: str | EnvSpec,
     metadata: dict[str, Any],
     ref_min_score: float | None = None,
     ref_max_score: float | None = None,
@@ -32,13 +33,14 @@ def new_storage(
 
     :param data_path: The dataset's ``data`` folder (created; its parent must exist).
     :param dataset_id: Minari dataset id.
-    :param env_id: Gymnasium environment id of the data, also the evaluation environment.
+    :param env: Gymnasium environment of the data, also the evaluation environment: its id (the registered
+        settings) or its spec (the settings a source dataset was recorded with).
     :param metadata: Further metadata: ``algorithm_name``, ``description``, ``provenance``, ...
     :param ref_min_score: Reference return of a random policy (stored with ``ref_max_score`` only).
     :param ref_max_score: Reference return of an expert policy (``None``: no reference scores).
     :return: The storage.
     """
-    spec = gym.spec(env_id)
+    spec = env if isinstance(env, EnvSpec) else gym.spec(env)
     storage = MinariStorage.new(data_path, env_spec=spec)
     scores: dict[str, Any] = {}
     if ref_max_score is not None:  # the keys minari.get_normalized_score reads, as Minari writes them
@@ -63,7 +65,7 @@ class DatasetWriter:
     :meth:`MinariStorage.update_episodes`. :meth:`close` publishes the dataset.
 
     :param stage: The staging folder of the dataset (:func:`sb3_dasp.datasets.publish.staged_dataset`).
-    :param env_id: Gymnasium environment id of the data (also the evaluation environment).
+    :param env: Gymnasium environment of the data (also the evaluation environment): its id or its spec.
     :param provenance: Dataset-level metadata stored under the key ``"provenance"``.
     :param description: Description of the dataset.
     :param algorithm_name: Name of the behaviour policy or procedure.
@@ -75,7 +77,7 @@ class DatasetWriter:
     def __init__(
         self,
         stage: StagedDataset,
-        env_id: str,
+        env: str | EnvSpec,
         provenance: dict[str, Any],
         description: str = "",
         algorithm_name: str = "",
@@ -86,7 +88,7 @@ class DatasetWriter:
         if chunk_steps < 1:
             raise ValueError(f"chunk_steps={chunk_steps} must be at least 1 (transitions buffered before a write).")
         self.stage = stage
-        self.env_id = env_id
+        self.env = env
         self.provenance = provenance
         self.description = description
         self.algorithm_name = algorithm_name
@@ -115,7 +117,7 @@ class DatasetWriter:
             self.storage = new_storage(
                 self.stage.data_path,
                 self.stage.dataset_id,
-                self.env_id,
+                self.env,
                 {"algorithm_name": self.algorithm_name, "description": self.description, "provenance": self.provenance},
                 self.ref_min_score,
                 self.ref_max_score,
