@@ -19,9 +19,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_dasp.common.atomic import atomic_save
+from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.common.saving import read_saved_data
 from sb3_dasp.common.validation import check_bool, check_number
-from sb3_dasp.datasets import resolve_dataset
+from sb3_dasp.datasets import DatasetNotFoundError, resolve_dataset
 from sb3_dasp.datasets.references import check_reference_scores
 
 DatasetLike: TypeAlias = str | MinariDataset | None
@@ -33,8 +34,8 @@ def reference_scores(
     """
     The (random, expert) reference returns of a dataset, or the ones given.
 
-    :param dataset: Minari dataset, or its id (see :func:`sb3_dasp.datasets.resolve_dataset`), whose metadata
-        holds ``ref_min_score`` and ``ref_max_score``; ``None`` to use the scores given.
+    :param dataset: Minari dataset, or the id of a locally stored one (it is not downloaded for two numbers),
+        whose metadata holds ``ref_min_score`` and ``ref_max_score``; ``None`` to use the scores given.
     :param ref_min_score: Return of the random policy (score 0); give it with ``ref_max_score`` and no dataset.
     :param ref_max_score: Return of the expert policy (score 100); give it with ``ref_min_score`` and no dataset.
     :return: ``(ref_min_score, ref_max_score)``, or ``None`` when no dataset and no scores are given.
@@ -47,7 +48,7 @@ def reference_scores(
             f"ref_max_score={ref_max_score!r}: give either a dataset or the scores, not both."
         )
     if dataset is not None:
-        resolved = resolve_dataset(dataset)
+        resolved = _local_dataset(dataset)
         ref_min_score = resolved.storage.metadata.get("ref_min_score")
         ref_max_score = resolved.storage.metadata.get("ref_max_score")
         if ref_min_score is None or ref_max_score is None:
@@ -63,6 +64,16 @@ def reference_scores(
     return float(ref_min_score), float(ref_max_score)
 
 
+def _local_dataset(dataset: str | MinariDataset) -> MinariDataset:
+    """The dataset, never downloaded: an id that is not stored locally says how to give its references instead."""
+    try:
+        return resolve_dataset(dataset, download=False)
+    except DatasetNotFoundError as error:
+        raise DatasetNotFoundError(
+            f"{error} To score without the data, pass its reference scores, ref_min_score= and ref_max_score=."
+        ) from error
+
+
 def normalized_score(
     returns: float | np.ndarray | list[float],
     dataset: DatasetLike = None,
@@ -75,12 +86,12 @@ def normalized_score(
     With a dataset, this is ``100 * minari.get_normalized_score(dataset, returns)``.
 
     :param returns: One undiscounted episode return, or several.
-    :param dataset: Minari dataset, or its id, holding the reference scores in its metadata.
+    :param dataset: Minari dataset, or the id of a locally stored one, holding the reference scores in its metadata.
     :param ref_min_score: Return of the random policy (score 0), when no dataset is given.
     :param ref_max_score: Return of the expert policy (score 100), when no dataset is given.
     :return: The normalised scores, same shape as ``returns``.
     """
-    dataset = None if dataset is None else resolve_dataset(dataset)
+    dataset = None if dataset is None else _local_dataset(dataset)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     if references is None:
         raise ValueError("normalized_score needs a dataset with reference scores, or ref_min_score and ref_max_score.")
@@ -106,8 +117,8 @@ def evaluate_normalized(
 
     :param model: Anything with SB3's ``predict`` (a trained algorithm or policy).
     :param env: The evaluation env (wrap it in ``Monitor`` to report the true episode returns).
-    :param dataset: Minari dataset, or its id, holding the reference scores; ``None`` with no ref scores reports
-        returns only (the normalised entries are ``None``).
+    :param dataset: Minari dataset, or the id of a locally stored one, holding the reference scores; ``None`` with
+        no ref scores reports returns only (the normalised entries are ``None``).
     :param n_eval_episodes: Number of episodes.
     :param deterministic: Whether to use deterministic actions.
     :param ref_min_score: Return of the random policy (score 0), when no dataset is given.
@@ -155,11 +166,14 @@ class NormalizedEvalCallback(EvalCallback):
     (disk full) while saving leaves the previous version of each file whole.
 
     With offline training (``DASP``), ``num_timesteps`` counts gradient steps and ``on_step`` is called once per
-    gradient step, so ``eval_freq`` counts gradient steps, as ``timesteps`` in ``evaluations.npz`` do.
+    gradient step, so ``eval_freq`` counts gradient steps, as ``timesteps`` in ``evaluations.npz`` do: the
+    evaluations fall on the steps that are multiples of ``eval_freq``, also in a run continued from any step.
+    A ``learn()`` that would start before the last evaluation kept (one that restarts the step count, say) is
+    refused: its evaluations would repeat steps already in the file.
 
     :param eval_env: The environment used for evaluation.
-    :param dataset: Minari dataset, or its id, holding the reference scores; ``None`` with no ref scores logs
-        returns only, like ``EvalCallback``.
+    :param dataset: Minari dataset, or the id of a locally stored one, holding the reference scores; ``None`` with
+        no ref scores logs returns only, like ``EvalCallback``.
     :param ref_min_score: Return of the random policy (score 0), when no dataset is given.
     :param ref_max_score: Return of the expert policy (score 100), when no dataset is given.
     :param callback_on_new_best: Callback to trigger when there is a new best model (by mean return).
@@ -205,7 +219,13 @@ class NormalizedEvalCallback(EvalCallback):
         check_number("eval_freq", eval_freq, 1, integer=True)
         if eval_seed is not None:  # checked now, not at the first evaluation after eval_freq steps of training
             check_number("eval_seed", eval_seed, 0, integer=True)
-        check_bool("overwrite", overwrite)
+        for name, flag in (
+            ("deterministic", deterministic),
+            ("render", render),
+            ("warn", warn),
+            ("overwrite", overwrite),
+        ):
+            check_bool(name, flag)  # "False" would count as true
         super().__init__(
             eval_env,
             callback_on_new_best=callback_on_new_best,
@@ -225,12 +245,16 @@ class NormalizedEvalCallback(EvalCallback):
         self.last_normalized_score = -np.inf
         self.overwrite = overwrite
         self._continues = False  # the folders hold this callback's run (load_evaluations, or a first learn)
+        self._continued_from = 0  # the step load_evaluations continues from
+
+    def _evaluations_file(self) -> str | None:
+        """The ``evaluations.npz`` this callback writes (EvalCallback's ``log_path`` is ``<folder>/evaluations``)."""
+        return None if self.log_path is None else f"{self.log_path}.npz"
 
     def _earlier_files(self) -> list[str]:
         """The files of an earlier run this callback would replace."""
-        files = []
-        if self.log_path is not None:
-            files.append(self.log_path if self.log_path.endswith(".npz") else f"{self.log_path}.npz")
+        own = self._evaluations_file()
+        files = [] if own is None else [own]
         if self.best_model_save_path is not None:
             files += [os.path.join(self.best_model_save_path, name) for name in ("best_model.zip", "last_model.zip")]
         return [file for file in files if os.path.exists(file)]
@@ -242,7 +266,17 @@ class NormalizedEvalCallback(EvalCallback):
                 f"{', '.join(earlier)} hold an earlier run's evaluations or models: give this run other folders, "
                 "pass overwrite=True to replace them, or call load_evaluations() to continue that run"
             )
+        start = self.model.num_timesteps
+        kept = max(self.evaluations_timesteps, default=0)
+        if start < max(kept, self._continued_from):
+            raise ValueError(
+                f"The model starts at step {start}, before the evaluations this callback goes on from (up to step "
+                f"{max(kept, self._continued_from)}): its evaluations would repeat their steps. Continue the model "
+                "those evaluations are of with learn(..., reset_num_timesteps=False), or give this run a new callback"
+            )
         super()._init_callback()
+        if isinstance(self.model, OfflineSAC):  # one call per gradient step: evaluate at the multiples of eval_freq
+            self.n_calls = start
         self._continues = True  # the files are this callback's own from now on: another learn() goes on with them
 
     def load_evaluations(self, path: str, until: int) -> None:
@@ -253,7 +287,9 @@ class NormalizedEvalCallback(EvalCallback):
         The normalised scores are computed from the returns when the file has none and this callback has
         reference scores, so that every row of ``evaluations.npz`` has one. ``best_model.zip`` stays as it is:
         when it is the model of a dropped evaluation, a warning says so (it stays until an evaluation beats the
-        best one kept).
+        best one kept). With ``path`` this callback's own ``evaluations.npz``, its files are the run's and are
+        written on; another ``path`` is copied, and this callback's folders must hold no earlier run's files (or
+        ``overwrite=True``), as for a new run. The next ``learn()`` must start at step ``until`` or later.
 
         :param path: the stopped run's ``evaluations.npz``
         :param until: the step the continued model starts from
@@ -295,7 +331,9 @@ class NormalizedEvalCallback(EvalCallback):
             self.last_mean_reward = float(np.mean(self.evaluations_results[-1]))
         if self.evaluations_normalized:
             self.last_normalized_score = float(np.mean(self.evaluations_normalized[-1]))
-        self._continues = True
+        own = self._evaluations_file()
+        self._continues = own is not None and os.path.exists(own) and os.path.samefile(path, own)
+        self._continued_from = until
 
     def _warn_of_a_dropped_best_model(self, until: int) -> None:
         """Warn when ``best_model.zip`` is the model of a step after ``until``, whose evaluation is dropped.
@@ -364,7 +402,7 @@ class NormalizedEvalCallback(EvalCallback):
     ) -> None:
         """Append this evaluation to EvalCallback's arrays (and the normalised scores), and write them atomically.
 
-        :param log_path: ``evaluations.npz``, or its path without the suffix
+        :param log_path: the path of ``evaluations.npz`` without its suffix (EvalCallback's ``log_path``)
         :param episode_rewards: the episode returns
         :param episode_lengths: the episode lengths
         :param scores: their normalised scores (None without reference scores)
@@ -385,9 +423,7 @@ class NormalizedEvalCallback(EvalCallback):
             "ep_lengths": self.evaluations_length,
             **kwargs,
         }
-        # np.savez appends ".npz" to a path without it, and writes a file object as it is: do the same here.
-        path = log_path if log_path.endswith(".npz") else f"{log_path}.npz"
-        atomic_save(path, lambda file: np.savez(file, **arrays))
+        atomic_save(f"{log_path}.npz", lambda file: np.savez(file, **arrays))  # as np.savez names log_path
 
     def _log_evaluation(
         self, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None

@@ -261,8 +261,9 @@ def build_actor(model: OfflineSAC) -> DeterministicActor:
 def algorithm_of_zip(path: str | os.PathLike) -> type[OfflineSAC]:
     """The algorithm class a model zip was saved by, read from its ``data`` JSON without loading the model.
 
-    SB3 zips record the policy class, which must come from ``sb3_dasp``; the package's models also save the name
-    of their algorithm (the ``algorithm`` attribute), which picks the class to load the zip with.
+    The package's models save the name of their algorithm (the ``algorithm`` attribute), which picks the class to
+    load the zip with, whatever module their policy class comes from (a user's subclass of the package's policy,
+    say); a zip without it is explained by its policy class (a plain SB3 model, or an older version's).
 
     :param path: path of the zip
     :return: the class of :data:`sb3_dasp.ALGORITHMS` to load it with
@@ -272,6 +273,11 @@ def algorithm_of_zip(path: str | os.PathLike) -> type[OfflineSAC]:
         data = read_saved_data(path)
     except ValueError as error:
         raise ExportError(str(error)) from None
+    by_name = {cls.__name__: cls for cls in ALGORITHMS.values()}
+    if "algorithm" in data:
+        if data["algorithm"] not in by_name:
+            raise ExportError(f"{str(path)!r} holds a {data['algorithm']!r} model, not one of {', '.join(by_name)}")
+        return by_name[data["algorithm"]]
     policy_class = data.get("policy_class")
     module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
     if module is None:
@@ -284,11 +290,6 @@ def algorithm_of_zip(path: str | os.PathLike) -> type[OfflineSAC]:
             f"{', '.join(c.__name__ for c in ALGORITHMS.values())}; SB3's documentation shows how to export plain SB3 "
             "models)"
         )
-    by_name = {cls.__name__: cls for cls in ALGORITHMS.values()}
-    if "algorithm" in data:
-        if data["algorithm"] not in by_name:
-            raise ExportError(f"{str(path)!r} holds a {data['algorithm']!r} model, not one of {', '.join(by_name)}")
-        return by_name[data["algorithm"]]
     raise ExportError(
         f"{str(path)!r} records no algorithm: it was not saved by a model of sb3_dasp (or by a version before "
         "models saved their algorithm's name)"
@@ -491,13 +492,17 @@ def export_policy(
         model = model_or_path
     elif isinstance(model_or_path, str | os.PathLike):
         source = saved_zip_path(model_or_path)  # as SB3's load: model -> model.zip
+        if out.resolve() == source.resolve():  # even with force: the export would replace the model itself
+            raise ValueError(
+                f"out={str(out)!r} is the model zip itself: name the file to write, e.g. "
+                f"{str(source.with_suffix(FORMATS[format]))!r}"
+            )
         model = load_model(source)
     else:
         raise ExportError(f"Cannot export a {type(model_or_path).__name__}: pass a model of sb3_dasp or its zip")
     module = build_actor(model)
     metadata = export_metadata(model, format, source)
     content = onnx_bytes(module, metadata) if format == "onnx" else torchscript_bytes(module, metadata)
-    out.parent.mkdir(parents=True, exist_ok=True)
     _refuse_existing(outputs, force)  # again: one may have appeared while the model loaded
     # each write leaves the old file when it fails and names the cause; the model first, since it holds the
     # metadata itself: a failure between the two leaves a new model beside an old or no .json, never the reverse

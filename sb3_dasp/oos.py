@@ -19,6 +19,7 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
@@ -237,7 +238,9 @@ def evaluate_oos(
     """
     OOS-MuJoCo evaluation (paper Table 3): score of a policy on the clean env and under each perturbation.
 
-    Every condition uses the same ``seed``, hence the same initial states. The decrease is
+    Every condition uses the same ``seed``, hence the same initial states (and, with ``deterministic=False``, the
+    same draws of torch's random stream for the actions, so that a call is reproducible; torch's global stream is
+    left as it was). The decrease is
     ``100 * (clean - perturbed) / |clean|`` of the score (the paper's formula, with ``clean`` this model's own clean
     score on the same seeds, where the paper's Table 3 divides by its standard-benchmark score of Table 1;
     ``|clean|`` keeps a drop positive when the clean score is negative; NaN when it is 0). Episodes that end before
@@ -249,9 +252,9 @@ def evaluate_oos(
     :param levels: Levels to evaluate, among ``"slight"``, ``"moderate"``, ``"large"``.
     :param modes: Modes to evaluate, among ``"freeze"`` (OSR protocol) and ``"push"`` (force on the torso).
     :param n_eval_episodes: Episodes per condition.
-    :param dataset: Minari dataset, or its id, holding reference scores: scores are then normalised (D4RL scale),
-        else they are raw returns.
-    :param seed: Seed of the first reset of every condition.
+    :param dataset: Minari dataset, or the id of a locally stored one, holding reference scores: scores are then
+        normalised (D4RL scale), else they are raw returns.
+    :param seed: Seed of the first reset of every condition (and of the sampled actions' stream).
     :param ref_min_score: Return of the random policy (score 0), when no dataset is given.
     :param ref_max_score: Return of the expert policy (score 100), when no dataset is given.
     :param start_step: Number of agent steps after which the perturbation starts.
@@ -268,44 +271,50 @@ def evaluate_oos(
         for choice in choices:  # also when the other list is empty and no wrapper is made
             check_choice(name[:-1], choice, options)
     check_number("seed", seed, 0, integer=True)
+    check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)  # before the environments are made
     check_bool("deterministic", deterministic)
     references = reference_scores(dataset, ref_min_score, ref_max_score)
     ref_min, ref_max = (None, None) if references is None else references
     conditions: list[tuple[str | None, str | None]] = [(None, None)]
     conditions += [(mode, level) for mode in modes for level in levels]
-    # every condition's env first: its wrapper checks level, mode, steps and the torso before any episode runs
-    envs = [
-        Monitor(
-            gym.make(env_id)
-            if mode is None or level is None
-            else make_oos_env(env_id, level, mode, start_step, push_steps, push_direction)
-        )
-        for mode, level in conditions
-    ]
+    envs: list[Monitor] = []
     rows: list[dict[str, Any]] = []
-    for (mode, level), env in zip(conditions, envs, strict=True):
-        # mypy infers no type for a lambda with a default argument (which binds this iteration's env)
-        vec_env = DummyVecEnv([lambda env=env: env])  # type: ignore[misc]
-        vec_env.seed(seed)
-        result = evaluate_normalized(model, vec_env, None, n_eval_episodes, deterministic, ref_min, ref_max)
-        perturbed = 0 if mode is None else vec_env.get_attr("n_perturbed_episodes")[0]
-        vec_env.close()
-        kind = "return" if references is None else "normalized"
-        score = result["mean_return"] if references is None else result["mean_normalized_score"]
-        clean = score if mode is None else rows[0]["score"]
-        rows.append(
-            {
-                "env_id": env_id,
-                "mode": mode,
-                "level": level,
-                "score": score,
-                "score_std": result["std_return"] if references is None else result["std_normalized_score"],
-                "score_kind": kind,
-                "mean_return": result["mean_return"],
-                "std_return": result["std_return"],
-                "mean_episode_length": float(np.mean(result["episode_lengths"])),
-                "perturbed_fraction": perturbed / n_eval_episodes,
-                "decrease": 100.0 * (clean - score) / abs(clean) if clean != 0 else float("nan"),
-            }
-        )
+    try:
+        for mode, level in conditions:  # every env first: its wrapper checks the settings before any episode runs
+            envs.append(
+                Monitor(
+                    gym.make(env_id)
+                    if mode is None or level is None
+                    else make_oos_env(env_id, level, mode, start_step, push_steps, push_direction)
+                )
+            )
+        for (mode, level), env in zip(conditions, envs, strict=True):
+            # mypy infers no type for a lambda with a default argument (which binds this iteration's env)
+            vec_env = DummyVecEnv([lambda env=env: env])  # type: ignore[misc]
+            vec_env.seed(seed)
+            with th.random.fork_rng():  # the same action draws in every condition; the caller's stream unchanged
+                th.manual_seed(seed)
+                result = evaluate_normalized(model, vec_env, None, n_eval_episodes, deterministic, ref_min, ref_max)
+            perturbed = 0 if mode is None else vec_env.get_attr("n_perturbed_episodes")[0]
+            kind = "return" if references is None else "normalized"
+            score = result["mean_return"] if references is None else result["mean_normalized_score"]
+            clean = score if mode is None else rows[0]["score"]
+            rows.append(
+                {
+                    "env_id": env_id,
+                    "mode": mode,
+                    "level": level,
+                    "score": score,
+                    "score_std": result["std_return"] if references is None else result["std_normalized_score"],
+                    "score_kind": kind,
+                    "mean_return": result["mean_return"],
+                    "std_return": result["std_return"],
+                    "mean_episode_length": float(np.mean(result["episode_lengths"])),
+                    "perturbed_fraction": perturbed / n_eval_episodes,
+                    "decrease": 100.0 * (clean - score) / abs(clean) if clean != 0 else float("nan"),
+                }
+            )
+    finally:  # every environment closed, also when an evaluation fails or is interrupted
+        for env in envs:
+            env.close()
     return rows

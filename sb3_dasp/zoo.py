@@ -410,8 +410,12 @@ def main(argv: list[str] | None = None) -> None:
     if argv[0] == "record_video":
         _check_video_envs(argv[1:])
     register()
-    sys.argv = [f"{sys.argv[0]} {argv[0]}", *argv[1:]]
-    COMMANDS[argv[0]]()
+    caller_argv = sys.argv
+    sys.argv = [f"{sys.argv[0]} {argv[0]}", *argv[1:]]  # rl-zoo3's commands parse sys.argv
+    try:
+        COMMANDS[argv[0]]()
+    finally:  # a caller in the same process (a notebook, a test) gets its own back
+        sys.argv = caller_argv
 
 
 if __name__ == "__main__":

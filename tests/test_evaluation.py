@@ -9,7 +9,10 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
+import sb3_dasp.datasets.loading as evaluation_loading
 import sb3_dasp.evaluation as evaluation
+from sb3_dasp import SACN
+from sb3_dasp.datasets import DatasetNotFoundError
 from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized, normalized_score, reference_scores
 
 REF_MIN, REF_MAX = -1500.0, -100.0
@@ -342,15 +345,82 @@ def test_callback_refuses_an_earlier_runs_files_and_bad_counts(datasets, tmp_pat
     with pytest.raises(FileExistsError, match=r"evaluations.npz, .*best_model.zip, .*last_model.zip hold an earlier"):
         tiny_sac().learn(2, callback=callback())
     tiny_sac().learn(2, callback=callback(overwrite=True))
+    second = tiny_sac()
+    second.learn(2, callback=callback(overwrite=True))
     continued = callback()
     continued.load_evaluations(str(tmp_path / "run" / "evaluations.npz"), until=2)
-    tiny_sac().learn(2, callback=continued)  # takes the earlier run up: allowed
+    with pytest.raises(ValueError, match=r"The model starts at step 0, before the evaluations this callback goes on"):
+        tiny_sac().learn(2, callback=continued)  # its evaluations would repeat steps 2 and 4
+    second.learn(2, callback=continued, reset_num_timesteps=False)  # takes the earlier run up: allowed
+    assert np.load(tmp_path / "run" / "evaluations.npz")["timesteps"].tolist() == [2, 4]
+    with pytest.raises(ValueError, match=r"The model starts at step 0, before .* \(up to step 4\)"):
+        second.learn(2, callback=continued)  # the same callback, the count restarted
     refused = (
         (dict(n_eval_episodes=0), "n_eval_episodes=0"),
         (dict(eval_freq=0), "eval_freq=0"),
         (dict(eval_seed=1.5), "eval_seed=1.5 must be an integer >= 0"),  # at construction, not after eval_freq steps
         (dict(overwrite="False"), "overwrite='False' must be True or False"),
+        (dict(deterministic="False"), "deterministic='False' must be True or False"),
+        (dict(render=1), "render=1 must be True or False"),
+        (dict(warn=None), "warn=None must be True or False"),
     )
     for kwargs, match in refused:
         with pytest.raises(ValueError, match=match):
             NormalizedEvalCallback(pendulum(), **kwargs)
+
+
+def test_a_continued_offline_run_evaluates_at_the_steps_of_the_run_left_alone(hopper_dataset, tmp_path):
+    """Offline, one call is one gradient step: a run continued from a step that is not a multiple of eval_freq
+    evaluates at the multiples, as the run left alone does."""
+
+    def callback(folder: str, **kwargs) -> NormalizedEvalCallback:
+        env = Monitor(gym.make("Hopper-v5"))
+        return NormalizedEvalCallback(env, n_eval_episodes=1, eval_freq=2, log_path=str(tmp_path / folder), verbose=0,
+                                      **kwargs)  # fmt: skip
+
+    small = dict(n_critics=2, batch_size=16, policy_kwargs=dict(net_arch=[16]), seed=0)
+    SACN("MlpPolicy", dataset=hopper_dataset, **small).learn(8, callback=callback("alone"))
+    stopped = SACN("MlpPolicy", dataset=hopper_dataset, **small)
+    stopped.learn(3, callback=callback("stopped"))
+    stopped.save(tmp_path / "at3")
+    continued = callback("stopped")
+    continued.load_evaluations(str(tmp_path / "stopped" / "evaluations.npz"), until=3)
+    SACN.load(tmp_path / "at3", dataset=hopper_dataset).learn(5, callback=continued, reset_num_timesteps=False)
+    expected = np.load(tmp_path / "alone" / "evaluations.npz")["timesteps"].tolist()
+    assert expected == [2, 4, 6, 8]
+    assert np.load(tmp_path / "stopped" / "evaluations.npz")["timesteps"].tolist() == expected
+
+
+def test_evaluations_of_another_folder_are_copied_not_written_over_an_earlier_run(tmp_path):
+    """load_evaluations of another run's file does not make this callback's folders its own: an earlier run's
+    files there are refused as for a new run."""
+    first = NormalizedEvalCallback(Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, log_path=str(tmp_path / "a"),
+                                   verbose=0)  # fmt: skip
+    model = tiny_sac()
+    model.learn(2, callback=first)
+    other = NormalizedEvalCallback(Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, log_path=str(tmp_path / "b"),
+                                   verbose=0)  # fmt: skip
+    tiny_sac().learn(2, callback=other)
+    written = (tmp_path / "b" / "evaluations.npz").read_bytes()
+    into_b = NormalizedEvalCallback(Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, log_path=str(tmp_path / "b"),
+                                    verbose=0)  # fmt: skip
+    into_b.load_evaluations(str(tmp_path / "a" / "evaluations.npz"), until=2)
+    with pytest.raises(FileExistsError, match=r"b/evaluations.npz hold an earlier run's evaluations"):
+        model.learn(2, callback=into_b, reset_num_timesteps=False)
+    assert (tmp_path / "b" / "evaluations.npz").read_bytes() == written
+    into_c = NormalizedEvalCallback(Monitor(pendulum()), n_eval_episodes=1, eval_freq=2, log_path=str(tmp_path / "c"),
+                                    verbose=0)  # fmt: skip
+    into_c.load_evaluations(str(tmp_path / "a" / "evaluations.npz"), until=2)
+    model.learn(2, callback=into_c, reset_num_timesteps=False)  # an empty folder: the copy goes on there
+    assert np.load(tmp_path / "c" / "evaluations.npz")["timesteps"].tolist() == [2, 4]
+
+
+def test_reference_scores_of_an_id_never_download(monkeypatch):
+    def no_network(*args, **kwargs):
+        raise AssertionError("reference scores must not download a dataset")
+
+    monkeypatch.setattr(minari, "load_dataset", no_network)
+    monkeypatch.setattr(evaluation_loading, "_remote_reachable", no_network)
+    for call in (lambda: reference_scores("test/absent/data-v0"), lambda: normalized_score(1.0, "test/absent/data-v0")):
+        with pytest.raises(DatasetNotFoundError, match=r"'test/absent/data-v0' is not stored locally.* ref_max_score="):
+            call()

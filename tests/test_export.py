@@ -18,9 +18,11 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
+from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.export import (
     FORMATS,
     DeterministicActor,
@@ -392,6 +394,43 @@ def test_zips_without_a_known_algorithm_are_refused(train, tmp_path):
     other = rewrite_data(train("SACN"), tmp_path / "other.zip", lambda data: data.update(algorithm="TD3"))
     with pytest.raises(ExportError, match=r"other\.zip.*'TD3'"):
         export_policy(other, tmp_path / "actor.pt", format="torchscript")
+
+
+class UserPolicy(OfflineSACPolicy):
+    """A user's subclass of the package's policy, in a module of its own."""
+
+
+def test_a_model_with_a_subclassed_policy_exports_by_path(tiny_hopper, tmp_path):
+    model = SACN(UserPolicy, dataset=tiny_hopper, **SMALL)
+    model.save(tmp_path / "mine.zip")
+    metadata = export_policy(tmp_path / "mine.zip", tmp_path / "actor.pt", format="torchscript")
+    assert metadata["algorithm"] == "SACN"
+
+
+class UserExtractor(FlattenExtractor):
+    """A features extractor of the user's: the export cannot know what it computes."""
+
+
+def test_the_plain_flatten_extractor_exports_and_others_are_refused(tiny_hopper, tmp_path):
+    flat = SACN(dataset=tiny_hopper, **{**SMALL, "policy_kwargs": dict(net_arch=[32, 32],
+                features_extractor_class=FlattenExtractor)})  # fmt: skip
+    out = tmp_path / "actor.pt"
+    assert not export_policy(flat, out, format="torchscript")["normalization"]["enabled"]
+    batches = {"random": random_observations(flat)}
+    assert_matches_predict(flat, batches, exported_actions(out, "torchscript", batches, tmp_path))
+    mine = SACN(dataset=tiny_hopper, **{**SMALL, "policy_kwargs": dict(features_extractor_class=UserExtractor)})
+    with pytest.raises(ExportError, match="has the features extractor UserExtractor: the export supports"):
+        export_policy(mine, tmp_path / "mine.pt", format="torchscript")
+    assert not (tmp_path / "mine.pt").exists()
+
+
+def test_the_model_zip_is_never_the_output(train, tmp_path):
+    zip_path = tmp_path / "model.zip"
+    zip_path.write_bytes(train("SACN").read_bytes())
+    for out in (zip_path, tmp_path / "." / "model.zip"):
+        with pytest.raises(ValueError, match=r"model\.zip' is the model zip itself: name the file to write"):
+            export_policy(tmp_path / "model", out, format="torchscript", force=True)
+    assert zip_path.read_bytes() == train("SACN").read_bytes()
 
 
 def test_files_that_are_not_our_models_are_refused(tmp_path, capsys):

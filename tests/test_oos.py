@@ -1,9 +1,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
-from gymnasium.wrappers import TimeLimit
 
+import sb3_dasp.oos as oos
 from sb3_dasp.oos import (
     FREEZE_STEPS,
     OOS_LEVELS,
@@ -106,7 +107,8 @@ def test_no_perturbation_when_episode_ends_before_start_step():
 
 def test_make_oos_env_freeze_steps_do_not_count_toward_time_limit():
     env = make_oos_env(COUNTING_ID, level="moderate", mode="freeze", start_step=3)
-    assert isinstance(env, TimeLimit) and isinstance(env.env, OOSWrapper)
+    # oos's TimeLimit: rl_zoo3, once imported (tests/test_zoo.py), replaces gymnasium.wrappers.TimeLimit by its subclass
+    assert isinstance(env, oos.TimeLimit) and isinstance(env.env, OOSWrapper)
     rewards, _, truncated, _ = rollout(env, 100)
     assert truncated and len(rewards) == 10
     assert env.unwrapped.n_steps == 10 + FREEZE_STEPS["moderate"]
@@ -295,6 +297,46 @@ def test_evaluate_oos_seeds_every_condition_and_passes_deterministic_on():
         model = FlagModel(3)
         evaluate_oos(model, "Hopper-v5", deterministic=deterministic, **clean)
         assert set(model.flags) == {deterministic}
+
+
+class TorchNoiseModel(ZeroModel):
+    """Actions drawn from torch's global stream when not deterministic (as SB3's policies sample them)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        actions, state = super().predict(observation, state, episode_start, deterministic)
+        return actions + (0 if deterministic else 0.3 * th.randn(actions.shape).numpy()), state
+
+
+def test_evaluate_oos_with_sampled_actions_is_reproducible_and_leaves_torchs_stream():
+    kwargs = dict(levels=("large",), modes=("push",), n_eval_episodes=2, start_step=5, deterministic=False)
+    before = th.get_rng_state()
+    rows = evaluate_oos(TorchNoiseModel(3), "Hopper-v5", **kwargs)
+    assert th.equal(th.get_rng_state(), before)
+    assert evaluate_oos(TorchNoiseModel(3), "Hopper-v5", **kwargs) == rows
+    other = evaluate_oos(TorchNoiseModel(3), "Hopper-v5", **{**kwargs, "deterministic": True})
+    assert other[0]["mean_return"] != rows[0]["mean_return"]  # the noise acts
+
+
+class FailingModel(ZeroModel):
+    """Zero actions, failing at the tenth call."""
+
+    calls = 0
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        self.calls += 1
+        if self.calls == 10:
+            raise RuntimeError("predict failed")
+        return super().predict(observation, state, episode_start, deterministic)
+
+
+def test_evaluate_oos_closes_every_environment_when_an_evaluation_fails(monkeypatch):
+    closed = []
+    monkeypatch.setattr(oos.Monitor, "close", lambda env: closed.append(env))
+    with pytest.raises(RuntimeError, match="predict failed"):
+        evaluate_oos(FailingModel(3), "Hopper-v5", levels=("large",), modes=("freeze", "push"), n_eval_episodes=1,
+                     start_step=200)  # fmt: skip
+    assert len(closed) >= 3  # every condition's env, also those not evaluated yet
+    assert len({id(env) for env in closed}) == 3
 
 
 def test_make_oos_env_passes_its_settings_to_the_wrapper():

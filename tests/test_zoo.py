@@ -254,6 +254,13 @@ def test_env_wrappers_are_warned_about(tmp_path: Path) -> None:
         manager(tmp_path)._preprocess_hyperparams(dict(hyperparams))
 
 
+def test_the_callers_argv_is_given_back() -> None:
+    before = list(sys.argv)
+    with pytest.raises(SystemExit):
+        main(["enjoy", "--help"])  # rl-zoo3 parses sys.argv, set for it
+    assert sys.argv == before
+
+
 def test_record_video_refuses_several_envs() -> None:
     with pytest.raises(SystemExit, match="record_video --n-envs 2: the package's models load with one environment"):
         main(["record_video", "--algo", "dasp", "--env", "Hopper-v5", "--n-envs", "2", "-n", "10"])
