@@ -84,6 +84,17 @@ def collect_cells(grids: Sequence[Path], step: int, configs: Sequence[str] | Non
         for npz in sorted(grid.glob("cells/*/*/seed*/evaluations.npz")):
             if configs is None or npz.parent.parent.name in configs:
                 cells.append(cell_at_step(npz.parent, step))
+    grids_of: dict[tuple[str, str, int], list[str]] = {}
+    for cell in cells:
+        grids_of.setdefault((cell["dataset"], cell["config"], cell["seed"]), []).append(cell["grid"])
+    repeated = {key: found for key, found in grids_of.items() if len(found) > 1}
+    if repeated:  # one seed counted twice would shrink the spread, and the copies may be of other code or settings
+        (dataset, config, seed), found = next(iter(repeated.items()))
+        raise SystemExit(
+            f"{dataset} {config} seed {seed} is in {' and '.join(found)}"
+            + (f" (and {len(repeated) - 1} more cells are in several grids)" if len(repeated) > 1 else "")
+            + ": give grids that do not share a cell, or leave its configuration out with --configs"
+        )
     return sorted(cells, key=lambda c: (c["dataset"], c["config"], c["seed"], c["grid"]))
 
 

@@ -31,6 +31,7 @@ import torch as th
 
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.offline_sac import OfflineSAC
+from sb3_dasp.common.saving import read_saved_data, saved_zip_path
 from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, PRESET_ALGOS, PRESET_NAMES, preset
 
 #: Observation and action sizes of Hopper-v5, those of :func:`hopper_sized_dataset`.
@@ -143,6 +144,19 @@ def finished_cells(out: Path, must_exist: bool = True) -> list[tuple[Path, dict[
     if not paths and must_exist:
         raise SystemExit(f"No finished cells under {out}/cells: run benchmarks/run.py with --out {out} first")
     return [(path.parent, json.loads(path.read_text())) for path in paths]
+
+
+def other_training_data(model_path: str | Path, dataset_id: str) -> str | None:
+    """Why a model zip cannot be measured on ``dataset_id`` (it was trained on another dataset), or None.
+
+    :param model_path: the model zip
+    :param dataset_id: the dataset the measurement would use
+    :return: a message naming both datasets, or None when the zip's ``dataset_id`` is ``dataset_id`` (or unknown)
+    """
+    trained_on = read_saved_data(saved_zip_path(model_path)).get("dataset_id")
+    if trained_on is None or trained_on == dataset_id:
+        return None
+    return f"{model_path} was trained on {trained_on}, not --dataset {dataset_id}: pass --dataset {trained_on}"
 
 
 def mean_std(values: Sequence[float], digits: int = 1) -> str:

@@ -330,6 +330,8 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
         "steps_per_second": (settings.budget - resumed_from) / train_seconds if settings.budget > resumed_from else nan,
         "cell_train_seconds": cell_seconds,
         "cell_steps_per_second": None if cell_seconds is None else settings.budget / cell_seconds,
+        # the device this run trained on (d3rlpy's TD3+BC runs on the CPU here), for the report's machine line
+        "device": model.device.type if isinstance(getattr(model, "device", None), th.device) else "cpu",
     }
     if settings.oos:
         result["oos"] = evaluate_oos(

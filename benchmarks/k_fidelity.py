@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from benchmarks.common import machine_description, refuse_overwrite
+from benchmarks.common import machine_description, other_training_data, refuse_overwrite
 from sb3_dasp import ALGORITHMS, RORL
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.saving import read_saved_data
@@ -199,6 +199,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     algo = ALGORITHMS.get(str(algorithm).lower())  # zips name the class that saved them
     if algo is None or not issubclass(algo, RORL):
         parser.error(f"--model {args.model} was saved by {algorithm!r}: give a RORL or DASP model")
+    other = other_training_data(args.model, args.dataset)
+    if other:
+        parser.error(other)
     out = Path(args.out) if args.out else Path(args.model).parent / "k_fidelity.json"
     refuse_overwrite(out, out.with_suffix(".md"), overwrite=args.overwrite)
     th.set_num_threads(args.threads)

@@ -257,7 +257,7 @@ def main(argv: list[str] | None = None) -> str:
         raise SystemExit(f"No SB3 cells with configs {args.configs} in {args.grids}")
 
     data: dict[tuple[str, float], tuple[np.ndarray, np.ndarray, np.ndarray, list[Trajectory], np.ndarray]] = {}
-    rows: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
+    rows: dict[tuple[str, str, str, str], list[dict[str, float]]] = defaultdict(list)
     envs: dict[str, gym.Env] = {}  # the environment of each dataset, for --episodes
     for grid, folder, result in cells:
         model = load_cell_model(folder, result["config"])
@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> str:
             fit.update({f"{name}_own": value for name, value in own.items()})
         fit["score"] = result["evaluations"][-1]["normalized_score"]
         fit["steps"] = model.num_timesteps
-        rows[str(grid), model.resolved_precision, result["config"]].append(fit)
+        rows[str(grid), result["dataset"], model.resolved_precision, result["config"]].append(fit)
         print(f"{folder}: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.items()), flush=True)
 
     lines = [
@@ -286,19 +286,20 @@ def main(argv: list[str] | None = None) -> str:
         "",
         f"Machine: {machine_description()}. {args.states} dataset transitions per model (seed {args.seed}).",
         "",
-        "| Grid | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go | Bias Q - G "
-        "| Corr(Q, G) | Entropy part E | Q - G - E |"
+        "| Grid | Dataset | Precision | Config | Seeds | Steps | Last score | Q (min over critics) | Return-to-go "
+        "| Bias Q - G | Corr(Q, G) | Entropy part E | Q - G - E |"
         + (" Q on own episodes | their return | Bias | Corr |" if args.episodes else ""),
-        "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if args.episodes else ""),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if args.episodes else ""),
     ]
     if args.episodes:
         lines[4:4] = [f"Own episodes: {args.episodes} deterministic episodes per model (seeds {args.seed}, ...).", ""]
-    for (grid, precision, config), fits in rows.items():
+    for (grid, dataset, precision, config), fits in rows.items():
         column = {name: [fit[name] for fit in fits] for name in fits[0]}
         own = "".join(f" {mean_std(column[name])} |" for name in ("q_own", "return_own", "bias_own") if name in column)
         own += f" {mean_std(column['corr_own'], digits=2)} |" if "corr_own" in column else ""
         lines.append(
-            f"| {grid} | {precision} | {config} | {len(fits)} | {'/'.join(str(int(n)) for n in column['steps'])} | "
+            f"| {grid} | {dataset} | {precision} | {config} | {len(fits)} | "
+            f"{'/'.join(str(int(n)) for n in column['steps'])} | "
             f"{mean_std(column['score'])} | "
             f"{mean_std(column['q'])} | {mean_std(column['return'])} | {mean_std(column['bias'])} | "
             f"{mean_std(column['corr'], digits=2)} | {mean_std(column['entropy'])} | {mean_std(column['bias_soft'])} |"

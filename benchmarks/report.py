@@ -226,7 +226,7 @@ def write_report(
             )
             + f". {len(results)} of {n_cells} cells finished.",
             "",
-            f"Machine: {machine_description()}",
+            f"Machine: {machine_description('cuda' if any(r.get('device') == 'cuda' for r in results) else 'cpu')}",
             "",
             "Normalised scores on the D4RL scale with the datasets' reference scores. Last = the final evaluation "
             "(what the tables report); best = the best evaluation, picked online.",

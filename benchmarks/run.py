@@ -50,6 +50,7 @@ from benchmarks.presets import DEFAULT_CONFIGS, PRESETS, make_preset
 from benchmarks.report import markdown_tables, write_report
 from sb3_dasp.common.precision import PRECISIONS
 from sb3_dasp.dasp.dasp import DASP_SCHEDULES
+from sb3_dasp.datasets import DatasetNotFoundError, resolve_dataset
 from sb3_dasp.oos import DEFAULT_START_STEP
 
 
@@ -110,9 +111,45 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             parser.error(str(error))
     if args.threads < 1 or args.workers < 1:
         parser.error(f"--threads {args.threads} and --workers {args.workers} must be at least 1")
+    for name, values in (("--datasets", args.datasets), ("--configs", args.configs), ("--seeds", args.seeds)):
+        repeated = sorted({str(value) for value in values if values.count(value) > 1})
+        if repeated:  # a cell made twice would count twice in the tables (and two workers would share its folder)
+            parser.error(f"{name} names {', '.join(repeated)} more than once: give each once")
+    for name, value, least in (
+        ("--budget", args.budget, 1),
+        ("--eval-freq", args.eval_freq, 1),
+        ("--eval-episodes", args.eval_episodes, 1),
+        ("--pretrain-steps", args.pretrain_steps, 0),
+        ("--batch-size", args.batch_size, 1),
+        ("--oos-episodes", args.oos_episodes, 1),
+        ("--oos-start-step", args.oos_start_step, 1),
+    ):
+        if value < least:  # refused here, not in every cell (or, for the OOS ones, after all the training)
+            parser.error(f"{name} {value} must be at least {least}")
+    if args.n_critics is not None and args.n_critics < 1:
+        parser.error(f"--n-critics {args.n_critics} must be at least 1")
+    if args.oos:
+        for dataset in args.datasets:
+            limit = _episode_limit(dataset)
+            if limit is not None and args.oos_start_step >= limit:
+                parser.error(
+                    f"--oos-start-step {args.oos_start_step} is not below {dataset}'s episode limit of {limit} "
+                    f"steps: no OOS episode would be perturbed; pass one below {limit} (the protocol's is "
+                    f"{DEFAULT_START_STEP})"
+                )
     if args.budget % args.eval_freq:
         parser.error(f"--eval-freq {args.eval_freq} must divide --budget {args.budget} (the last evaluation)")
     return args
+
+
+def _episode_limit(dataset_id: str) -> int | None:
+    """The episode limit of a locally stored dataset's environment (None when it has none or is not stored: the
+    cells report a missing dataset)."""
+    try:
+        spec = resolve_dataset(dataset_id, download=False).env_spec
+    except DatasetNotFoundError:
+        return None
+    return None if spec is None else spec.max_episode_steps
 
 
 def main(argv: Sequence[str] | None = None) -> str:

@@ -33,10 +33,11 @@ from pathlib import Path
 import torch as th
 from stable_baselines3.common.utils import set_random_seed
 
-from benchmarks.common import machine_description
+from benchmarks.common import machine_description, other_training_data
 from benchmarks.k_fidelity import flat_gradient
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_append
+from sb3_dasp.common.torch_utils import random_states, set_random_states
 from sb3_dasp.datasets import resolve_dataset
 from sb3_dasp.sac_n.sac_n import LossTerms
 
@@ -97,11 +98,11 @@ def critic_gradients(model: DASP) -> dict[str, float]:
     term and without it, on the same batch and perturbations, without taking the step."""
     batch = model._sample_batch(model.batch_size, update_ent_coef=False)
     params = list(model.critic.parameters())
-    draws = th.get_rng_state()
+    draws = random_states(model.device)  # CUDA's stream too: the perturbations are drawn on the model's device
     terms = model.compute_critic_loss(batch)
     lam, model.dasp_critic_lambda = model.dasp_critic_lambda, 0.0
     try:
-        th.set_rng_state(draws)  # Q smoothing draws its perturbations first: the same ones
+        set_random_states(draws)  # Q smoothing draws its perturbations first: the same ones
         plain = model.compute_critic_loss(batch)
     finally:
         model.dasp_critic_lambda = lam
@@ -131,12 +132,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out = Path(__file__).parent / "results" / "term_scale.jsonl"
     parser.add_argument("--out", default=str(out), help="JSON-lines file the rows are appended to")
     args = parser.parse_args(argv)
+    for path in args.models:  # every model before the first is measured
+        other = other_training_data(path, args.dataset)
+        if other:
+            parser.error(other)
     dataset = resolve_dataset(args.dataset, download=False)
     rows = []
     for path in args.models:
         model = DASP.load(path, dataset=dataset)
         set_random_seed(args.seed)  # the same batch and perturbations for every model: NumPy samples, torch perturbs
-        row = {"model": path, **term_scale(model, args.batch_size)}
+        row = {"model": path, "device": model.device.type, **term_scale(model, args.batch_size)}
         print(
             f"{path}: alpha {row['dasp_alpha']:g}  |dQ/da| {row['grad_q']:.3f}  alpha |dR/da| {row['grad_dasp']:.4f}"
             f"  ratio {row['q_over_dasp']:.1f}  mean R {row['mean_score']:.3f}  clipped {row['clipped_fraction']:.2f}"
@@ -148,7 +153,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows.append(row)
     header = {
         "command": "python -m benchmarks.term_scale " + shlex.join(sys.argv[1:] if argv is None else argv),
-        "machine": machine_description(),
+        "machine": machine_description("cuda" if any(row["device"] == "cuda" for row in rows) else "cpu"),
         "torch": th.__version__,
     }
     atomic_append(args.out, "".join(json.dumps(line) + "\n" for line in [header, *rows]))

@@ -87,16 +87,27 @@ def main() -> None:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "validity.json"))
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args()
+    if args.dasp_model == "paper" and args.raw_states:  # each flag is of one model: refused, not ignored
+        parser.error("--raw-states is an option of --dasp-model authors (the paper's model normalises its states)")
+    if args.dasp_model != "paper" and args.forward_model != "latent":
+        parser.error(f"--forward-model {args.forward_model} is an option of --dasp-model paper, not {args.dasp_model}")
+    if args.n_states < 1 or args.size < args.n_states:
+        parser.error(f"--n-states {args.n_states} must be at least 1 and at most --size {args.size}")
     refuse_overwrite(Path(args.out), overwrite=args.overwrite)
     th.set_num_threads(1)
     start = time.time()
 
     behavior = Path(args.behavior_dir)
+    missing = [str(path) for path in (behavior / args.medium, behavior / args.expert) if not path.is_file()]
+    if missing:  # the expert gives the safe actions after pretraining: checked before it
+        parser.error(f"{' and '.join(missing)} not found: pass --behavior-dir, --medium and --expert")
     if args.dataset in minari.list_local_datasets():
         dataset = resolve_dataset(args.dataset, download=False)
     else:
         policies = [behavior / args.medium, behavior / args.expert]
         dataset = collect("Hopper-v5", args.dataset, policy=policies, size=args.size, seed=args.seed)
+    if dataset.total_steps < args.n_states:
+        parser.error(f"--n-states {args.n_states} is more than the {dataset.total_steps} transitions of {dataset.id}")
     model = DASP(
         "MlpPolicy",
         dataset=dataset,

@@ -15,7 +15,9 @@ Names are ``"<env>-<level>"`` (``"hopper-medium-replay"``) and ``"<env>-medium-o
 
 The paper's alpha and sigma (:data:`PAPER_ALPHA`, :data:`PAPER_SIGMA`, :data:`PAPER_OOS_ALPHA`,
 :data:`PAPER_OOS_SIGMA`): the paper's sigma equals the smoothing radii (``policy_smooth_eps`` = ``q_smooth_eps``)
-of the medium datasets in the authors' code, so ``preset(name, sigma=...)`` sets both. The paper's alpha is its
+of the medium datasets in the authors' code, so ``preset(name, sigma=...)`` sets both; in the perturbed settings
+(the ``-oos`` presets) it equals the policy smoothing radius only (the Q radius is smaller on halfcheetah and
+walker2d), so there it sets ``policy_smooth_eps`` alone. The paper's alpha is its
 printed actor weight, while the code that made the tables used lambda = 10 (:data:`AUTHORS_DASP_LAMBDA`) on its
 own density score, a different scale. The weight of the actor term belongs to the DASP model's score, so a DASP
 preset leaves it to the model, ``dasp_alpha=None`` (:data:`sb3_dasp.dasp.dasp.DASP_ALPHAS`: the authors' lambda for
@@ -179,7 +181,8 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
     :param name: preset name, one of :data:`PRESET_NAMES`
     :param algo: ``"rorl"`` or ``"dasp"`` (any case)
     :param alpha: the paper's alpha: sets ``dasp_alpha`` (DASP only)
-    :param sigma: the paper's sigma: sets both ``policy_smooth_eps`` and ``q_smooth_eps``
+    :param sigma: the paper's sigma: sets both ``policy_smooth_eps`` and ``q_smooth_eps``, or, on an ``-oos``
+        preset, ``policy_smooth_eps`` alone (the radius the paper's perturbed-benchmark sigma is)
     :return: a new dict of keyword arguments for the algorithm's constructor
     :raises ValueError: for an unknown name or algorithm, or ``alpha`` with RORL
     """
@@ -208,7 +211,9 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
             raise ValueError(f"alpha sets dasp_alpha, which algorithm {algo!r} does not take; use algo='dasp'.")
         kwargs["dasp_alpha"] = alpha
     if sigma is not None:
-        kwargs["policy_smooth_eps"] = kwargs["q_smooth_eps"] = sigma
+        kwargs["policy_smooth_eps"] = sigma
+        if not name.endswith(_OOS_SUFFIX):
+            kwargs["q_smooth_eps"] = sigma
     return kwargs
 
 

@@ -87,8 +87,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: the job evaluates its model, on 1 episode at least")
-    if Path(args.out + ".zip").exists():
-        raise SystemExit(f"{args.out}.zip exists: pass another --out or remove it first")
+    existing = [path for path in (args.out + ".zip", args.out + ".json") if Path(path).exists()]
+    if existing:  # the model and its summary are written at the end: refused now, before the training
+        raise SystemExit(f"{' and '.join(existing)} exist(s): pass another --out or remove them first")
 
     start = time.time()
     dataset, source = get_dataset(args.dataset, args.collect, args.seed)

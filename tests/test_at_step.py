@@ -37,3 +37,9 @@ def test_cells_of_any_budget_are_compared_at_the_step(tmp_path, capsys):
         at_step.main([str(tmp_path / "absent"), "--step", "30"])
     with pytest.raises(SystemExit):
         at_step.main([str(short), "--step", "0"])
+    copy = tmp_path / "copy"
+    write_cell(copy, "dasp", 1, [10, 20, 30], [20.0, 10.0, 40.0])  # seed 1 again, in another grid
+    with pytest.raises(SystemExit, match=rf"test/hopper/medium-v0 dasp seed 1 is in {short} and {copy}: give grids"):
+        at_step.main([str(short), str(copy), "--step", "30", "--out", str(tmp_path / "twice.md")])
+    assert not (tmp_path / "twice.md").exists()
+    at_step.main([str(short), str(copy), "--step", "30", "--configs", "rorl", "--out", str(tmp_path / "rorl.md")])

@@ -36,7 +36,7 @@ def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
     assert "dasp_alpha=1, dasp_forward_model='residual'" in summaries[0]["settings"]
 
     again = run_main_job(tmp_path / "a", tmp_path / "minari-a")
-    assert again.returncode != 0 and f"{tmp_path / 'a'}.zip exists" in again.stderr
+    assert again.returncode != 0 and f"{tmp_path / 'a'}.zip and {tmp_path / 'a'}.json exist(s)" in again.stderr
     # the data built earlier, and every setting of the job's own
     flags = ["--alpha", "0.5", "--forward-model", "latent", "--num-samples", "1", "--precision", "fp32", "--seed", "1"]
     other_size = run_main_job(tmp_path / "c", tmp_path / "minari-a", "--collect", "2000", "--steps", "1", *flags)
@@ -58,4 +58,8 @@ def test_main_job_refuses_what_it_cannot_evaluate_before_training(tmp_path, monk
     assert "--dataset test/pendulum/random-v0: its environment is Pendulum-v1, while the job" in other_env.stderr
     no_episodes = run_main_job(tmp_path / "q", tmp_path / "minari", "--episodes", "0")
     assert no_episodes.returncode != 0 and "--episodes 0: the job evaluates its model" in no_episodes.stderr
+    (tmp_path / "r.json").write_text("{}")  # an earlier summary, without its model
+    summary_left = run_main_job(tmp_path / "r", tmp_path / "minari")
+    assert summary_left.returncode != 0 and f"{tmp_path / 'r'}.json exist(s): pass another --out" in summary_left.stderr
+    assert (tmp_path / "r.json").read_text() == "{}" and not (tmp_path / "r.zip").exists()
     assert not any(tmp_path.glob("*.zip"))

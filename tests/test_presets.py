@@ -15,6 +15,7 @@ from sb3_dasp.presets import (
     PAPER_OOS_ALPHA,
     PAPER_OOS_SIGMA,
     PAPER_SIGMA,
+    PRESET_ALGOS,
     PRESET_NAMES,
     apply_preset,
     default_dataset,
@@ -245,6 +246,12 @@ def test_paper_alpha_and_sigma_aliases():
     assert kwargs["dasp_alpha"] == 0.1
     assert kwargs["policy_smooth_eps"] == kwargs["q_smooth_eps"] == 0.02
     assert preset("hopper-medium", "rorl", sigma=0.02)["q_smooth_eps"] == 0.02
+    # on the perturbed presets the paper's sigma is the policy radius alone: the authors' Q radius stays
+    for algo in PRESET_ALGOS:
+        oos = preset("halfcheetah-medium-oos", algo, sigma=PAPER_OOS_SIGMA["halfcheetah"])
+        assert oos == preset("halfcheetah-medium-oos", algo) and oos["q_smooth_eps"] == 0.03
+        assert preset("walker2d-medium-oos", algo, sigma=0.1)["policy_smooth_eps"] == 0.1
+        assert preset("walker2d-medium-oos", algo, sigma=0.1)["q_smooth_eps"] == 0.03
     assert preset("walker2d-medium", alpha=PAPER_ALPHA["walker2d"])["dasp_alpha"] == 0.05
 
 

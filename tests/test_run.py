@@ -62,6 +62,9 @@ def test_grid_outputs_and_resume(hopper_ids, tmp_path, capsys):
         "bars_last_score.png",
     }
     assert not (out / "oos.csv").exists()
+    # the critics' fit: a row per dataset, never two datasets pooled in one
+    fits = q_quality.main([str(out), "--states", "20", "--configs", "sacn"])
+    assert all(f"| {out} | {dataset} | fp32 | sacn | 1 |" in fits for dataset in hopper_ids)
 
     capsys.readouterr()
     report_written = (out / "results.md").stat().st_mtime_ns
@@ -237,7 +240,7 @@ def test_workers_and_oos(hopper_ids, tmp_path, capsys):
 
     # the critics' fit to the data's returns-to-go
     text = q_quality.main([str(out), "--states", "50"])
-    assert "| fp32 | sacn | 2 |" in text and (out / "q_quality.md").read_text() == text
+    assert "| test/hopper/random-v0 | fp32 | sacn | 2 |" in text and (out / "q_quality.md").read_text() == text
     with pytest.raises(SystemExit, match="overwrite .*q_quality.md: pass --overwrite"):
         q_quality.main([str(out), "--states", "50"])
     rerun = q_quality.main([str(out), "--states", "50", "--overwrite"])
@@ -250,7 +253,7 @@ def test_workers_and_oos(hopper_ids, tmp_path, capsys):
     text = q_quality.main([str(out), "--states", "50", "--episodes", "1", "--out", str(tmp_path / "own.md")])
     row = next(line for line in text.splitlines() if line.startswith(f"| {out} |"))
     assert "| Entropy part E | Q - G - E | Q on own episodes | their return | Bias | Corr |" in text
-    assert row.count("|") == 17
+    assert row.count("|") == 18
     with pytest.raises(SystemExit):
         q_quality.main([str(out), "--episodes", "-1", "--out", str(tmp_path / "bad.md")])
 
@@ -384,6 +387,28 @@ def test_presets():
         run.parse_args(["--datasets", "local/hopper/medium-v0", "--threads", "0"])
 
 
+def test_bad_grid_arguments_are_refused_before_any_cell(hopper_ids, capsys):
+    """Repeated cells, counts below their least value and an OOS start step past the episode limit are refused by
+    the command line, not by every cell or after all the training."""
+    cases = [
+        (["--seeds", "0", "0"], "--seeds names 0 more than once"),
+        (["--configs", "sacn", "rorl", "sacn"], "--configs names sacn more than once"),
+        (["--budget", "0"], "--budget 0 must be at least 1"),
+        (["--eval-freq", "0"], "--eval-freq 0 must be at least 1"),
+        (["--eval-episodes", "0"], "--eval-episodes 0 must be at least 1"),
+        (["--pretrain-steps", "-1"], "--pretrain-steps -1 must be at least 0"),
+        (["--n-critics", "0"], "--n-critics 0 must be at least 1"),
+        (["--oos", "--oos-episodes", "0"], "--oos-episodes 0 must be at least 1"),
+        (["--oos", "--oos-start-step", "1000"], "--oos-start-step 1000 is not below test/hopper/random-v0's episode "
+         "limit of 1000 steps"),
+    ]  # fmt: skip
+    for extra, message in cases:
+        with pytest.raises(SystemExit):
+            run.parse_args(["--datasets", hopper_ids[0], *extra])
+        assert message in capsys.readouterr().err
+    assert run.parse_args(["--datasets", hopper_ids[0], "--oos", "--oos-start-step", "999"]).oos_start_step == 999
+
+
 @pytest.mark.skipif(importlib.util.find_spec("d3rlpy") is None, reason="d3rlpy (anchors extra) not installed")
 def test_td3bc_anchor(hopper_ids, tmp_path):
     out = tmp_path / "out"
@@ -428,7 +453,7 @@ def test_differences_names_the_nested_keys_that_differ():
     assert grid.differences(now, now) == {}
 
 
-def test_k_fidelity_measures_without_training(hopper_ids, tmp_path):
+def test_k_fidelity_measures_without_training(hopper_ids, tmp_path, capsys):
     kwargs = dict(n_critics=2, num_samples=2, batch_size=32, seed=0, policy_kwargs=dict(net_arch=[32, 32]))
     model = RORL("MlpPolicy", dataset=hopper_ids[0], **kwargs)
     model.learn(20)
@@ -468,6 +493,10 @@ def test_k_fidelity_measures_without_training(hopper_ids, tmp_path):
     SACN("MlpPolicy", dataset=hopper_ids[0], n_critics=2, seed=0).save(tmp_path / "sacn.zip")
     with pytest.raises(SystemExit):
         k_fidelity.main(["--model", str(tmp_path / "sacn.zip"), "--dataset", hopper_ids[0], "--out", "x.json"])
+    capsys.readouterr()
+    with pytest.raises(SystemExit):  # measured on the data it was trained on only
+        k_fidelity.main([*argv[:3], hopper_ids[1], "--out", str(tmp_path / "other.json")])
+    assert f"was trained on {hopper_ids[0]}, not --dataset {hopper_ids[1]}" in capsys.readouterr().err
 
 
 def test_data_digest(hopper_ids, tmp_path):

@@ -10,6 +10,7 @@ from stable_baselines3.common.utils import set_random_seed
 
 from benchmarks import term_scale
 from sb3_dasp import DASP
+from tests.helpers import collect, point_mass_policy
 
 TINY = dict(
     n_critics=2,
@@ -106,3 +107,11 @@ def test_main_prints_and_appends_a_row_per_model(model, point_dataset, tmp_path,
     assert rows[0]["model"] == str(path) and rows[0]["critic_shift"] > 0
     term_scale.main([*argv[:4], "--batch-size", "64", "--out", str(out)])
     assert len(out.read_text().splitlines()) == 5  # appended, the earlier rows kept
+    assert rows[0]["device"] == "cpu" and "no GPU used" in header["machine"]
+    collect("ToyPointMass-v0", "test/point/other-v0", point_mass_policy, n_steps=200)
+    with pytest.raises(SystemExit):  # measured on the data it was trained on only, before any model is measured
+        term_scale.main(["--dataset", "test/point/other-v0", "--models", str(path), "--out", str(out)])
+    assert f"was trained on {point_dataset.spec.dataset_id}, not --dataset test/point/other-v0" in (
+        capsys.readouterr().err
+    )
+    assert len(out.read_text().splitlines()) == 5
