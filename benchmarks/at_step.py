@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import mean_std, refuse_overwrite
+from benchmarks.grid import cell_of
 from sb3_dasp.common.atomic import atomic_write
 
 
@@ -55,11 +56,12 @@ def cell_at_step(folder: Path, step: int) -> dict[str, Any]:
     """
     with np.load(folder / "evaluations.npz") as saved:
         steps, scores, lengths = saved["timesteps"], saved["normalized_results"].mean(1), saved["ep_lengths"].mean(1)
+    dataset, config, seed = cell_of(folder)
     cell: dict[str, Any] = {
         "grid": str(folder.parents[3]),
-        "dataset": folder.parent.parent.name.replace("__", "/"),
-        "config": folder.parent.name,
-        "seed": int(folder.name.removeprefix("seed")),
+        "dataset": dataset,
+        "config": config,
+        "seed": seed,
         "last_step": int(steps[-1]) if len(steps) else 0,
     }
     at = np.flatnonzero(steps == step)

@@ -32,7 +32,7 @@ import torch as th
 from sb3_dasp import ALGORITHMS
 from sb3_dasp.common.offline_sac import OfflineSAC
 from sb3_dasp.common.saving import read_saved_data, saved_zip_path
-from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, PRESET_ALGOS, PRESET_NAMES, preset
+from sb3_dasp.presets import AUTHORS_DASP_LAMBDA, PRESET_ALGOS, PRESET_NAMES, env_and_level, preset
 
 #: Observation and action sizes of Hopper-v5, those of :func:`hopper_sized_dataset`.
 OBS_DIM, ACT_DIM = 11, 3
@@ -56,10 +56,10 @@ def preset_name(dataset_id: str, oos: bool = False) -> str:
     :param oos: The perturbed-benchmark preset.
     :return: A name of :data:`sb3_dasp.presets.PRESET_NAMES`.
     """
-    parts = dataset_id.split("/")
-    if len(parts) < 2:
+    parsed = env_and_level(dataset_id)
+    if parsed is None:
         raise ValueError(f"Dataset id {dataset_id!r} names no environment: use <namespace>/<env>/<level>-v<k>")
-    env, level = parts[-2], re.sub(r"-v\d+$", "", parts[-1])
+    env, level = parsed
     name = f"{env}-medium-oos" if oos else f"{env}-{level}"
     if name not in PRESET_NAMES and not oos:
         name = f"{env}-medium"

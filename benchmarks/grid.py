@@ -19,9 +19,10 @@ import json
 import multiprocessing
 import os
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
+from functools import partial
 from math import nan
 from pathlib import Path
 from typing import Any
@@ -103,6 +104,16 @@ def cell_dir(settings: Settings, dataset_id: str, config: str, seed: int) -> Pat
     :return: ``<out>/cells/<dataset id with / as __>/<config>/seed<seed>``.
     """
     return Path(settings.out_dir) / "cells" / dataset_id.replace("/", "__") / config / f"seed{seed}"
+
+
+def cell_of(folder: Path) -> tuple[str, str, int]:
+    """
+    The cell a folder of :func:`cell_dir` holds.
+
+    :param folder: ``<out>/cells/<dataset id with / as __>/<config>/seed<seed>``
+    :return: its dataset id, configuration and seed
+    """
+    return folder.parent.parent.name.replace("__", "/"), folder.parent.name, int(folder.name.removeprefix("seed"))
 
 
 def _eval_env(dataset: minari.MinariDataset, seed: int) -> DummyVecEnv:
@@ -421,6 +432,16 @@ def run_grid(
             flush=True,
         )
 
+    failures: list[tuple[tuple[str, str, int], Exception]] = []
+
+    def finish(cell: tuple[str, str, int], get: Callable[[], dict[str, Any]]) -> None:
+        """Write a cell's result; a failed cell is reported and the others go on (their results kept)."""
+        try:
+            done(get())
+        except Exception as error:
+            failures.append((cell, error))
+            print(f"failed {' '.join(map(str, cell))}: {type(error).__name__}: {error}", flush=True)
+
     if not todo:
         return todo
     if ray_address is not None:
@@ -434,21 +455,28 @@ def run_grid(
             ray.init(address=ray_address, runtime_env={"env_vars": env_vars})
         try:
             remote = ray.remote(num_cpus=1)(run_cell)
-            pending = [remote.remote(*cell, settings) for cell in todo]
+            refs = {remote.remote(*cell, settings): cell for cell in todo}
+            pending = list(refs)
             while pending:
                 finished, pending = ray.wait(pending)
-                done(ray.get(finished[0]))
+                finish(refs[finished[0]], partial(ray.get, finished[0]))
         finally:
             ray.shutdown()
     elif workers <= 1:
         for cell in todo:
-            done(run_cell(*cell, settings))
+            finish(cell, partial(run_cell, *cell, settings))
     else:
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
-            futures = [pool.submit(run_cell, *cell, settings) for cell in todo]
+            futures = {pool.submit(run_cell, *cell, settings): cell for cell in todo}
             for future in as_completed(futures):
-                done(future.result())
+                finish(futures[future], future.result)
+    if failures:  # the first failure itself, the others named in its notes
+        cell, error = failures[0]
+        error.add_note(f"cell {' '.join(map(str, cell))} of {settings.out_dir} failed")
+        for other, other_error in failures[1:]:
+            error.add_note(f"cell {' '.join(map(str, other))} failed too: {type(other_error).__name__}: {other_error}")
+        raise error
     return todo
 
 

@@ -67,7 +67,11 @@ def main(argv: list[str] | None = None) -> str:
     cells = [cell for cell in chosen if has_final_model(cell[0])]
     if not cells:
         raise SystemExit(f"No finished cells with configs {args.configs} and a saved model under {out}/cells")
-    missing = [f"{result['config']} seed {result['seed']}" for folder, result in chosen if not has_final_model(folder)]
+    missing = [
+        f"{result['dataset']} {result['config']} seed {result['seed']}"
+        for folder, result in chosen
+        if not has_final_model(folder)
+    ]
     results = [result for _, result in cells]
     datasets = {
         dataset_id: resolve_dataset(dataset_id, download=False) for dataset_id in {r["dataset"] for r in results}

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from sb3_dasp.datasets.recipes import MIX_RANDOM_RATIOS, SUBSET_FRACTIONS
+
 #: The DASP weights of the paper's alpha study (Table 5).
 ALPHA_STUDY = (0.01, 0.05, 0.1, 0.5, 3.0, 10.0, 100.0)
 
@@ -49,8 +51,8 @@ def make_preset(
     name: str,
     namespace: str = "local",
     size: int = 1_000_000,
-    random_ratios: tuple[float, ...] = (0.5, 0.7, 0.9),
-    subset_fractions: tuple[float, ...] = (0.2, 0.5, 0.8),
+    random_ratios: tuple[float, ...] = MIX_RANDOM_RATIOS,
+    subset_fractions: tuple[float, ...] = SUBSET_FRACTIONS,
 ) -> Preset:
     """
     The grid of one of the paper's experiments on the Hopper-v5 datasets of ``hopper_recipe``.

@@ -44,6 +44,7 @@ from benchmarks.common import (
     mean_std,
     refuse_overwrite,
 )
+from benchmarks.grid import cell_of
 from sb3_dasp.common.actions import scale_actions
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.offline_sac import OfflineSAC
@@ -186,9 +187,10 @@ def grid_cells(grid: Path, unfinished: bool) -> list[tuple[Path, dict[str, Any]]
             if folder in done:
                 continue
             scores = np.load(npz)["normalized_results"].mean(axis=1)
+            dataset, config, _ = cell_of(folder)
             result = {
-                "dataset": folder.parent.parent.name.replace("__", "/"),
-                "config": folder.parent.name,
+                "dataset": dataset,
+                "config": config,
                 "evaluations": [{"normalized_score": float(scores[-1])}],
             }
             cells.append((folder, result))

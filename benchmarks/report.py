@@ -207,7 +207,8 @@ def write_report(
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csvs(results, out_dir)
     plots = write_plots(results, out_dir) if results else []
-    files = ["evaluations.csv", *(["oos.csv"] if settings.oos else []), *(path.name for path in plots)]
+    oos_written = any("oos" in result for result in results)  # what write_csvs wrote
+    files = ["evaluations.csv", *(["oos.csv"] if oos_written else []), *(path.name for path in plots)]
     text = "\n".join(
         [
             f"# Results ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})",

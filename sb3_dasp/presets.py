@@ -26,6 +26,7 @@ turn the term off; the critic term keeps their lambda. ``preset(name, alpha=...)
 such as the paper's.
 """
 
+import re
 from typing import Any
 
 from sb3_dasp.common.validation import check_choice, check_number
@@ -248,15 +249,23 @@ def other_dataset(name: str, dataset_id: str) -> bool:
     :raises ValueError: for an unknown preset name
     """
 
-    def preset_name(dataset: str) -> str | None:
-        parts = dataset.split("/")
-        if len(parts) != 3 or "-v" not in parts[2]:
-            return None
-        return f"{parts[1]}-{parts[2].rsplit('-v', 1)[0]}"
+    def named(dataset: str) -> str | None:
+        parsed = env_and_level(dataset)
+        return None if parsed is None else "-".join(parsed)
 
-    named = preset_name(dataset_id)
-    standard = named in PRESET_NAMES and not named.endswith(_OOS_SUFFIX)
-    return standard and named != preset_name(default_dataset(name))
+    standard = named(dataset_id) in PRESET_NAMES and not str(named(dataset_id)).endswith(_OOS_SUFFIX)
+    return standard and named(dataset_id) != named(default_dataset(name))
+
+
+def env_and_level(dataset_id: str) -> tuple[str, str] | None:
+    """
+    The environment and level a dataset id of the form ``<namespace>/<env>/<level>-v<N>`` names.
+
+    :param dataset_id: a Minari dataset id
+    :return: ``(env, level)``, e.g. ``("hopper", "medium")``; None for an id of another form
+    """
+    match = re.fullmatch(r"[^/]+/([^/]+)/([^/]+)-v\d+", dataset_id)
+    return None if match is None else (match[1], match[2])
 
 
 def apply_preset(hyperparams: dict[str, Any], algo: str = "dasp") -> dict[str, Any]:

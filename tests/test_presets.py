@@ -19,6 +19,7 @@ from sb3_dasp.presets import (
     PRESET_NAMES,
     apply_preset,
     default_dataset,
+    env_and_level,
     other_dataset,
     preset,
 )
@@ -299,6 +300,13 @@ def test_other_dataset():
         assert not other_dataset("hopper-expert", unjudged)
     with pytest.raises(ValueError, match="preset='hopper-mediun' is not one of"):
         other_dataset("hopper-mediun", "mujoco/hopper/medium-v0")
+
+
+def test_env_and_level_of_a_dataset_id():
+    assert env_and_level("mujoco/hopper/medium-expert-v0") == ("hopper", "medium-expert")
+    assert env_and_level("bench1m/walker2d/medium-200000-v12") == ("walker2d", "medium-200000")
+    for other in ("hopper-medium-v0", "mujoco/hopper/medium", "a/b/hopper/medium-v0", "mujoco/hopper/medium-vx"):
+        assert env_and_level(other) is None
 
 
 def test_apply_preset():

@@ -230,7 +230,7 @@ def test_workers_and_oos(hopper_ids, tmp_path, capsys):
     seed1 = next((out / "cells").rglob("seed1"))
     (seed1 / "last_model.zip").rename(seed1 / "kept.zip")
     text = oos_eval.main([str(out), "--start-step", "1", "--episodes", "1", "--tag", "later"])
-    assert "final models of 1 cells (left out, their models not kept: sacn seed 1)" in text
+    assert "final models of 1 cells (left out, their models not kept: test/hopper/random-v0 sacn seed 1)" in text
     assert (out / "oos-step1-later.md").read_text() == text and "| sacn | 1 |" in text
     assert "| sacn | 2 |" in (out / "oos-step1.md").read_text()
     (seed1 / "kept.zip").rename(seed1 / "last_model.zip")
@@ -385,6 +385,24 @@ def test_presets():
     assert run.parse_args(["--datasets", "local/hopper/medium-v0", "--threads", "2"]).threads == 2
     with pytest.raises(SystemExit):
         run.parse_args(["--datasets", "local/hopper/medium-v0", "--threads", "0"])
+
+
+def test_a_failed_cell_leaves_the_others_results(hopper_ids, tmp_path, monkeypatch, capsys):
+    """The other cells run on and keep their results; the failure is raised at the end, naming its cell."""
+    run_cell = grid.run_cell
+
+    def failing_seed0(dataset_id, config, seed, settings):
+        if seed == 0:
+            raise ValueError("seed 0 breaks")
+        return run_cell(dataset_id, config, seed, settings)
+
+    monkeypatch.setattr(grid, "run_cell", failing_seed0)
+    argv = ["--datasets", hopper_ids[0], "--configs", "sacn", "--seeds", "0", "1", "--workers", "1", *TINY]
+    with pytest.raises(ValueError, match="seed 0 breaks") as failed:
+        run.main([*argv, "--out", str(tmp_path)])
+    assert f"cell {hopper_ids[0]} sacn 0 of {tmp_path} failed" in failed.value.__notes__
+    assert [path.parent.name for path in _results(tmp_path)] == ["seed1"]
+    assert f"failed {hopper_ids[0]} sacn 0: ValueError: seed 0 breaks" in capsys.readouterr().out
 
 
 def test_bad_grid_arguments_are_refused_before_any_cell(hopper_ids, capsys):

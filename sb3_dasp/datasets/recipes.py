@@ -12,6 +12,11 @@ from sb3_dasp.datasets.publish import check_new_dataset_id
 from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, load_replay_buffer, mix, replay, subset
 
+#: The paper's expert and random mixes (section 5.3): the proportions of random transitions.
+MIX_RANDOM_RATIOS = (0.5, 0.7, 0.9)
+#: The paper's smaller datasets (section 5.4): the fractions of the medium dataset kept.
+SUBSET_FRACTIONS = (0.2, 0.5, 0.8)
+
 #: Checkpoint steps of the Hopper-v5 behaviour run in ``/work/shared/behavior`` (see its README).
 HOPPER_MEDIUM_STEPS = 125_000
 HOPPER_EXPERT_STEPS = 400_000
@@ -23,8 +28,8 @@ def hopper_recipe(
     size: int = 1_000_000,
     namespace: str = "local",
     seed: int = 0,
-    random_ratios: Sequence[float] = (0.5, 0.7, 0.9),
-    subset_fractions: Sequence[float] = (0.2, 0.5, 0.8),
+    random_ratios: Sequence[float] = MIX_RANDOM_RATIOS,
+    subset_fractions: Sequence[float] = SUBSET_FRACTIONS,
     medium_steps: int = HOPPER_MEDIUM_STEPS,
     expert_steps: int = HOPPER_EXPERT_STEPS,
     replay_steps: Sequence[int] = HOPPER_REPLAY_STEPS,
