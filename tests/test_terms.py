@@ -431,6 +431,44 @@ def test_rorl_q_smooth_term(hopper):
     assert no_grad_reaches(terms["q_smooth"], params(model.actor))
 
 
+@pytest.mark.parametrize("cls", [RORL, DASP], ids=lambda cls: cls.__name__)
+def test_smoothing_terms_are_computed_in_fp32_under_bf16(hopper, cls):
+    """At the authors' radii (0.005 state stds) bf16 would round most perturbations away: both smoothing terms (and
+    DASP's critic term inside Q smoothing) compare the perturbed and the clean side in fp32 under bf16 too, so they
+    give the fp32 model's loss and gradient on the same weights, batch and draws."""
+    radii = dict(policy_smooth_eps=0.005, q_smooth_eps=0.005)
+    extra = DASP_TERMS if cls is DASP else {}
+    settings = {**RORL_TERMS, **radii, **extra, "normalize_observations": True}
+    models = {precision: make(cls, hopper, **settings, precision=precision) for precision in ("fp32", "bf16")}
+    if cls is DASP:
+        models["fp32"].pretrain_dasp()
+    models["bf16"].policy.load_state_dict(models["fp32"].policy.state_dict())
+    losses = {}
+    for precision, model in models.items():
+        np.random.seed(0)
+        batch = replay(1, model._sample_batch, BATCH, update_ent_coef=False)
+        actor_terms, critic_terms = replay(2, model._step_losses, batch)
+        losses[precision] = actor_terms["policy_smooth"], critic_terms["q_smooth"]
+    assert models["bf16"].resolved_precision == "bf16"
+    for name, got, want in zip(("policy_smooth", "q_smooth"), losses["bf16"], losses["fp32"], strict=True):
+        assert got.dtype == th.float32, name
+        th.testing.assert_close(got, want, rtol=1e-4, atol=1e-7)
+        for module in ("actor", "critic"):
+            g16 = [g for g in grads(got, params(getattr(models["bf16"], module))) if g is not None]
+            g32 = [g for g in grads(want, params(getattr(models["fp32"], module))) if g is not None]
+            if g32:
+                cos = F.cosine_similarity(th.cat([g.flatten() for g in g16]), th.cat([g.flatten() for g in g32]), 0)
+                assert cos > 0.999, (name, module, cos)
+
+
+def test_edac_diversity_term_is_fp32_under_bf16(hopper):
+    """The diversity sum (N^2 similarities less the N of the diagonal) is reduced in fp32 under bf16 too."""
+    model = make(EDAC, hopper, precision="bf16", eta=1.0)
+    with th.autocast("cpu", dtype=th.bfloat16):
+        loss = model._diversity_loss(model._sample_batch(BATCH, update_ent_coef=False))
+    assert loss.dtype == th.float32 and th.isfinite(loss)
+
+
 def test_rorl_q_smooth_expectile_weights(hopper):
     """With tau = 0 only perturbed values above the clean one cost, with tau = 1 only those below."""
     for tau in (0.0, 1.0):

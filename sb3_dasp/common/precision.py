@@ -68,6 +68,16 @@ def resolve_precision(precision: str, device: th.device) -> str:
     return "bf16" if device.type == "cpu" and cpu_has_amx() else "fp32"
 
 
+def full_precision(device: th.device) -> contextlib.AbstractContextManager:
+    """An fp32 region inside an autocast one, for values that differ by less than bf16 resolves: the smoothing terms
+    compare a network at a state and at perturbations of 0.001-0.01 of its std, which bf16's 8 bits of mantissa
+    (steps of 0.004-0.008 near 1) would mostly round away.
+
+    :param device: the device the networks live on
+    """
+    return th.autocast(device_type=device.type, enabled=False)
+
+
 def autocast(precision: str, device: th.device) -> contextlib.AbstractContextManager:
     """The autocast region of a resolved precision: bf16 matmuls with fp32 weights, or nothing for fp32.
 

@@ -10,6 +10,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.policies import OfflineSACPolicy
+from sb3_dasp.common.precision import full_precision
 from sb3_dasp.common.validation import check_number
 from sb3_dasp.sac_n.sac_n import SACN, LossTerms, TrainBatch
 
@@ -69,8 +70,10 @@ class EDAC(SACN):
         actions = batch.data.actions.unsqueeze(0).repeat(n_critics, 1, 1).requires_grad_(True)
         q_values = self.critic(batch.data.observations, actions)
         (gradients,) = th.autograd.grad(q_values.sum(), actions, create_graph=True)
-        gradients = gradients / (gradients.norm(dim=-1, keepdim=True) + GRADIENT_NORM_EPS)
-        gradients = gradients.transpose(0, 1)  # (batch, members, action_dim)
-        similarity = gradients @ gradients.transpose(1, 2)
-        off_diagonal = similarity.sum(dim=(1, 2)) - similarity.diagonal(dim1=1, dim2=2).sum(dim=-1)
-        return off_diagonal.mean() / (n_critics - 1)
+        with full_precision(self.device):  # the sum of N^2 similarities less its diagonal (N) would lose bf16 bits
+            gradients = gradients.float()
+            gradients = gradients / (gradients.norm(dim=-1, keepdim=True) + GRADIENT_NORM_EPS)
+            gradients = gradients.transpose(0, 1)  # (batch, members, action_dim)
+            similarity = gradients @ gradients.transpose(1, 2)
+            off_diagonal = similarity.sum(dim=(1, 2)) - similarity.diagonal(dim1=1, dim2=2).sum(dim=-1)
+            return off_diagonal.mean() / (n_critics - 1)

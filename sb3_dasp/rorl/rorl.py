@@ -9,6 +9,7 @@ from minari import MinariDataset
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_dasp.common.policies import OfflineSACPolicy
+from sb3_dasp.common.precision import full_precision
 from sb3_dasp.common.torch_utils import kl_diag_normal, perturb
 from sb3_dasp.common.validation import check_number
 from sb3_dasp.presets import preset
@@ -164,7 +165,8 @@ class RORL(SACN):
         """
         if "smoothing_pass" not in batch.cache:
             perturbed = self._perturb(batch.data.observations, self.policy_smooth_eps)
-            mean, log_std, _ = self.actor.get_action_dist_params(perturbed)
+            with full_precision(self.device):  # in fp32 under bf16 too: the perturbations are below its resolution
+                mean, log_std, _ = self.actor.get_action_dist_params(perturbed)
             batch.cache["smoothing_pass"] = perturbed, mean, log_std
         return batch.cache["smoothing_pass"]
 
@@ -175,8 +177,11 @@ class RORL(SACN):
         :return: the scalar loss (before its weight)
         """
         _, mean_hat, log_std_hat = self._smoothing_pass(batch)
-        mean = batch.pi.mean.repeat(self.num_samples, 1)
-        log_std = batch.pi.log_std.repeat(self.num_samples, 1)
+        mean, log_std = batch.pi.mean, batch.pi.log_std
+        if self.resolved_precision != "fp32":  # both sides in fp32 (see _smoothing_pass): the clean one again
+            with full_precision(self.device):
+                mean, log_std, _ = self.actor.get_action_dist_params(batch.data.observations)
+        mean, log_std = mean.repeat(self.num_samples, 1), log_std.repeat(self.num_samples, 1)
         kl = kl_diag_normal(mean, log_std, mean_hat, log_std_hat) + kl_diag_normal(mean_hat, log_std_hat, mean, log_std)
         return kl.view(self.num_samples, -1).max(dim=0).values.mean()
 
@@ -194,14 +199,18 @@ class RORL(SACN):
         data = batch.data
         k, n = self.num_samples, len(data.observations)
         perturbed = self._perturb(data.observations, self.q_smooth_eps)
-        reference = self._q_smooth_reference(batch, perturbed, batch.cache["q_data"].unsqueeze(1))
-        reference = reference.expand(self.n_critics, k, n)
-        with th.no_grad():
-            q_perturbed = self.critic(perturbed, data.actions.repeat(k, 1)).view(self.n_critics, k, n)
-            worst = expectile_loss(q_perturbed - reference, self.q_smooth_tau).mean(dim=0).argmax(dim=0)
-        states = th.arange(n, device=worst.device)
-        q_worst = self.critic(perturbed.view(k, n, -1)[worst, states], data.actions)  # (n_critics, batch)
-        return expectile_loss(q_worst - reference[:, worst, states], self.q_smooth_tau).mean()
+        with full_precision(self.device):  # Q at s_hat against Q at s, in fp32 under bf16 too (see _smoothing_pass)
+            q_data = batch.cache["q_data"]
+            if self.resolved_precision != "fp32":  # the td term's, made in bf16: again in fp32, its gradient kept
+                q_data = self.critic(data.observations, data.actions)
+            reference = self._q_smooth_reference(batch, perturbed, q_data.unsqueeze(1))
+            reference = reference.expand(self.n_critics, k, n)
+            with th.no_grad():
+                q_perturbed = self.critic(perturbed, data.actions.repeat(k, 1)).view(self.n_critics, k, n)
+                worst = expectile_loss(q_perturbed - reference, self.q_smooth_tau).mean(dim=0).argmax(dim=0)
+            states = th.arange(n, device=worst.device)
+            q_worst = self.critic(perturbed.view(k, n, -1)[worst, states], data.actions)  # (n_critics, batch)
+            return expectile_loss(q_worst - reference[:, worst, states], self.q_smooth_tau).mean()
 
     def _q_smooth_reference(self, batch: TrainBatch, perturbed: th.Tensor, q_data: th.Tensor) -> th.Tensor:
         """The value the Q-smoothing term pulls each member's Q at the perturbed states toward: its Q at the
