@@ -67,9 +67,9 @@ def _source_env_spec(sources: Sequence[MinariDataset]) -> EnvSpec | None:
     The environment spec the sources were recorded with, as :func:`minari.combine_datasets` takes it (the longest
     ``max_episode_steps``), or a ValueError that names the sources and what differs.
     """
-    specs = [source.env_spec for source in sources]
-    for source, spec in zip(sources[1:], specs[1:], strict=True):
-        first, ours = sources[0], specs[0]
+    first, ours = sources[0], sources[0].env_spec
+    for source in sources[1:]:
+        spec = source.env_spec
         if (spec is None) != (ours is None) or getattr(spec, "id", None) != getattr(ours, "id", None):
             raise ValueError(  # Walker2d and HalfCheetah, say, have the same spaces
                 f"{first.id} was recorded on {getattr(ours, 'id', None)} and {source.id} on "
