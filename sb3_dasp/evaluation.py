@@ -376,8 +376,9 @@ class NormalizedEvalCallback(EvalCallback):
         )
         assert isinstance(episode_rewards, list) and isinstance(episode_lengths, list)
         scores = None if self.references is None else normalized_score(episode_rewards, None, *self.references)
-        if self.log_path is not None:
-            self._save_evaluations(self.log_path, episode_rewards, episode_lengths, scores)
+        evaluations_file = self._evaluations_file()
+        if evaluations_file is not None:
+            self._save_evaluations(evaluations_file, episode_rewards, episode_lengths, scores)
         mean_reward = float(np.mean(episode_rewards))
         self.last_mean_reward = mean_reward
         self._log_evaluation(episode_rewards, episode_lengths, scores)
@@ -398,11 +399,11 @@ class NormalizedEvalCallback(EvalCallback):
         return continue_training
 
     def _save_evaluations(
-        self, log_path: str, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None
+        self, path: str, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None
     ) -> None:
         """Append this evaluation to EvalCallback's arrays (and the normalised scores), and write them atomically.
 
-        :param log_path: the path of ``evaluations.npz`` without its suffix (EvalCallback's ``log_path``)
+        :param path: the ``evaluations.npz`` to write (``_evaluations_file()``)
         :param episode_rewards: the episode returns
         :param episode_lengths: the episode lengths
         :param scores: their normalised scores (None without reference scores)
@@ -423,7 +424,7 @@ class NormalizedEvalCallback(EvalCallback):
             "ep_lengths": self.evaluations_length,
             **kwargs,
         }
-        atomic_save(f"{log_path}.npz", lambda file: np.savez(file, **arrays))  # as np.savez names log_path
+        atomic_save(path, lambda file: np.savez(file, **arrays))
 
     def _log_evaluation(
         self, episode_rewards: list[float], episode_lengths: list[int], scores: np.ndarray | None
