@@ -45,6 +45,8 @@ CONFIG_PATTERN = re.compile(
 
 #: Name of the file that marks a finished cell.
 RESULT_FILE = "result.json"
+#: A cell's evaluation seed is this plus its training seed (its evaluations add their step; OOS runs from it).
+EVAL_SEED_OFFSET = 10_000
 
 
 def preset_name(dataset_id: str, oos: bool = False) -> str:

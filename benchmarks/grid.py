@@ -35,7 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from benchmarks.common import RESULT_FILE, config_algorithm
+from benchmarks.common import EVAL_SEED_OFFSET, RESULT_FILE, config_algorithm
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.dasp.dasp import DASP_SCHEDULES
@@ -246,7 +246,7 @@ def run_cell(dataset_id: str, config: str, seed: int, settings: Settings) -> dic
     dataset = resolve_dataset(dataset_id, download=False)
     env_id = dataset.env_spec.id
     evaluations: list[dict[str, float]] = []
-    eval_seed = 10_000 + seed
+    eval_seed = EVAL_SEED_OFFSET + seed
     algorithm = config_algorithm(config, dataset_id)
     kwargs = None if algorithm is None else algorithm[1]
     resumed_from = 0

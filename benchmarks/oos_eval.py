@@ -25,7 +25,13 @@ from typing import Any
 
 import torch as th
 
-from benchmarks.common import finished_cells, load_cell_model, machine_description, refuse_overwrite
+from benchmarks.common import (
+    EVAL_SEED_OFFSET,
+    finished_cells,
+    load_cell_model,
+    machine_description,
+    refuse_overwrite,
+)
 from benchmarks.report import oos_table, write_oos_csv
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.datasets import resolve_dataset
@@ -82,7 +88,7 @@ def main(argv: list[str] | None = None) -> str:
             result["env_id"],
             n_eval_episodes=args.episodes,
             dataset=datasets[result["dataset"]],
-            seed=10_000 + result["seed"],
+            seed=EVAL_SEED_OFFSET + result["seed"],
             start_step=args.start_step,
         )
         print(f"{result['dataset']} {result['config']} seed {result['seed']}: done", flush=True)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 from sb3_dasp.datasets.recipes import MIX_RANDOM_RATIOS, SUBSET_FRACTIONS
 
-#: The DASP weights of the paper's alpha study (Table 5).
+#: The DASP weights of the paper's alpha study (Table 4).
 ALPHA_STUDY = (0.01, 0.05, 0.1, 0.5, 3.0, 10.0, 100.0)
 
 #: The baseline configurations every preset compares DASP with (``td3bc`` needs the ``anchors`` extra).
@@ -57,8 +57,8 @@ def make_preset(
     """
     The grid of one of the paper's experiments on the Hopper-v5 datasets of ``hopper_recipe``.
 
-    :param name: ``"standard"`` (Table 2), ``"oos"`` (Table 3), ``"mixes"`` (section 5.3), ``"sizes"``
-        (section 5.4) or ``"alpha"`` (Table 5).
+    :param name: ``"standard"`` (Table 1), ``"oos"`` (Table 2), ``"mixes"`` (section 5.3), ``"sizes"``
+        (section 5.4) or ``"alpha"`` (Table 4).
     :param namespace: Minari namespace the recipe wrote the datasets in.
     :param size: ``size`` the recipe was run with (names the medium subsets).
     :param random_ratios: ``random_ratios`` the recipe was run with (names the mixes).
@@ -67,13 +67,13 @@ def make_preset(
     """
     if name == "standard":
         levels = ["random", "medium", "expert", "medium-expert", "medium-replay"]
-        return Preset([_hopper(namespace, level) for level in levels], description="Table 2: standard datasets")
+        return Preset([_hopper(namespace, level) for level in levels], description="Table 1: standard datasets")
     if name == "oos":
         return Preset(
             [_hopper(namespace, "medium")],
             [DASP_CONFIG.replace("dasp", "dasp-oos", 1), "rorl-oos", "sacn", "td3bc"],
             oos=True,
-            description="Table 3: OOS-MuJoCo on medium, with the authors' perturbed-benchmark settings",
+            description="Table 2: OOS-MuJoCo on medium, with the authors' perturbed-benchmark settings",
         )
     if name == "mixes":
         levels = [f"expert-random{round(100 * ratio)}" for ratio in random_ratios]
@@ -85,7 +85,7 @@ def make_preset(
         return Preset(
             [_hopper(namespace, "medium")],
             [f"dasp-a{alpha:g}-res" for alpha in ALPHA_STUDY],  # the default model's weight
-            description="Table 5: DASP weight alpha on medium",
+            description="Table 4: DASP weight alpha on medium",
         )
     raise ValueError(f"Unknown preset {name!r}: use one of {PRESETS}")
 

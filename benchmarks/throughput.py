@@ -94,6 +94,8 @@ from benchmarks.common import (
 from benchmarks.timing import bmm_peak, count_flops, profile_steps, time_check_finite, time_steps
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.atomic import atomic_append
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
+from sb3_dasp.common.policies import DEFAULT_NET_ARCH
 from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.presets import preset
 
@@ -104,7 +106,7 @@ PERTURBED_CONFIGS = ("rorl", "dasp", "dasp-res", "dasp-authors")
 #: The dataset whose authors' settings RORL and DASP run with.
 PRESET = "hopper-medium"
 #: The issue's goal: this fraction of the matmul peak, for these configurations, at this K.
-GOAL_FRACTION, GOAL_CONFIGS, GOAL_K = 0.5, PERTURBED_CONFIGS, 20
+GOAL_FRACTION, GOAL_CONFIGS, GOAL_K = 0.5, PERTURBED_CONFIGS, preset(PRESET, "rorl")["num_samples"]
 #: The authors' number of gradient steps per run, for the projected hours of each row.
 AUTHORS_STEPS = 3_000_000
 #: ``--compile`` modes (``torch.compile``'s), ``none`` for eager.
@@ -292,8 +294,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--configs", nargs="+", choices=CONFIGS, default=list(CONFIGS), help="besides sb3_sac")
     parser.add_argument("--precisions", nargs="+", choices=("bf16", "fp32"), default=["bf16", "fp32"])
     parser.add_argument("--num-samples", type=int, nargs="+", default=None, help="K (default: the presets', 20)")
-    parser.add_argument("--n-critics", type=int, default=10, help="critics of every model, SB3's SAC too")
-    parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256, 256], help="hidden layers (ours)")
+    parser.add_argument(
+        "--n-critics", type=int, default=DEFAULT_N_CRITICS, help="critics of every model, SB3's SAC too"
+    )
+    parser.add_argument("--net-arch", type=int, nargs="+", default=list(DEFAULT_NET_ARCH), help="hidden layers (ours)")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--dataset-size", type=int, default=20_000, help="random transitions (1000 per episode)")
     parser.add_argument("--pretrain-steps", type=int, default=10, help="untimed DASP model pretraining steps")
@@ -509,7 +513,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """
     args = parse_args(argv)
     th.set_num_threads(args.threads)
-    peak_rows = max(args.num_samples or [preset(PRESET, "rorl")["num_samples"]]) * args.batch_size
+    peak_rows = max(args.num_samples or [GOAL_K]) * args.batch_size
     with tempfile.TemporaryDirectory() as root:
         benches = build_benches(args, root)
         peaks = measure(benches, args, peak_rows)

@@ -1,4 +1,4 @@
-"""The paper's validity study (section 5.6, Table 4) on a locally built Hopper-v5 medium-expert dataset.
+"""The paper's validity study (section 5.5, Table 3) on a locally built Hopper-v5 medium-expert dataset.
 
 For dataset states s, the safety score mean exp(R(s, a)) of "safe" actions (a well-trained behaviour policy,
 the expert checkpoint) against "unsafe" ones (uniform random), with the next state once from the true simulator
@@ -29,8 +29,10 @@ from benchmarks.common import machine_description, refuse_overwrite, spelled_out
 from sb3_dasp import DASP
 from sb3_dasp.common.atomic import atomic_write
 from sb3_dasp.common.precision import PRECISIONS
-from sb3_dasp.dasp.density import DASP_MODELS, FORWARD_MODELS
+from sb3_dasp.dasp.density import DASP_MODELS, DEFAULT_FORWARD_MODEL, FORWARD_MODELS
 from sb3_dasp.datasets import collect, resolve_dataset
+from sb3_dasp.datasets.behavior import checkpoint_prefix
+from sb3_dasp.datasets.recipes import DEFAULT_BEHAVIOR_DIR, HOPPER_EXPERT_STEPS, HOPPER_MEDIUM_STEPS
 
 
 def simulate_next(env: gym.Env, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -65,16 +67,25 @@ def dasp_policy_kwargs(args: argparse.Namespace) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--behavior-dir", default="../shared/behavior")
-    parser.add_argument("--medium", default="hopper-v5-125000.zip", help="medium checkpoint in --behavior-dir")
-    parser.add_argument("--expert", default="hopper-v5-400000.zip", help="expert checkpoint (the safe actions)")
+    prefix = checkpoint_prefix("Hopper-v5")
+    parser.add_argument("--behavior-dir", default=DEFAULT_BEHAVIOR_DIR)
+    parser.add_argument(
+        "--medium", default=f"{prefix}-{HOPPER_MEDIUM_STEPS}.zip", help="medium checkpoint in --behavior-dir"
+    )
+    parser.add_argument(
+        "--expert", default=f"{prefix}-{HOPPER_EXPERT_STEPS}.zip", help="expert checkpoint (the safe actions)"
+    )
     parser.add_argument("--dataset", default="local/hopper/validity-medium-expert-v0")
     parser.add_argument("--size", type=int, default=200_000, help="transitions of the dataset when built")
     parser.add_argument("--pretrain-steps", type=int, default=30_000)
     parser.add_argument("--n-states", type=int, default=2_000)
     parser.add_argument("--z-dim", type=int, default=None, help="latent size of the DASP model (None: its default)")
     parser.add_argument(
-        "--forward-model", choices=FORWARD_MODELS, default="latent", help="the DASP model's forward model"
+        "--forward-model",
+        choices=FORWARD_MODELS,
+        default="latent",
+        help="the paper's DASP model's forward model (latent: the paper's formulas; the package's default is "
+        f"{DEFAULT_FORWARD_MODEL})",
     )
     parser.add_argument(
         "--dasp-model", choices=DASP_MODELS, default="paper", help="which DASP model (policy_kwargs dasp_model)"

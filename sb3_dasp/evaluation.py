@@ -219,6 +219,7 @@ class NormalizedEvalCallback(EvalCallback):
         check_number("eval_freq", eval_freq, 1, integer=True)
         if eval_seed is not None:  # checked now, not at the first evaluation after eval_freq steps of training
             check_number("eval_seed", eval_seed, 0, integer=True)
+        check_number("verbose", verbose, 0, integer=True)
         for name, flag in (
             ("deterministic", deterministic),
             ("render", render),

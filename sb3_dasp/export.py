@@ -457,16 +457,28 @@ def metadata_path(out: str | os.PathLike) -> pathlib.Path:
     return out.with_name(out.name + ".json")
 
 
+def default_export_path(path: str | os.PathLike, format: str = "onnx") -> pathlib.Path:
+    """The file an export of a model zip writes by default: the zip's name with the format's suffix.
+
+    :param path: the model zip (``.zip`` added as SB3's load adds it)
+    :param format: ``"onnx"`` or ``"torchscript"``
+    :return: e.g. ``dasp_hopper.onnx`` for ``dasp_hopper.zip``
+    """
+    check_format(format)
+    return saved_zip_path(path).with_suffix(FORMATS[format])
+
+
 def export_policy(
     model_or_path: OfflineSAC | str | os.PathLike,
-    out: str | os.PathLike,
+    out: str | os.PathLike | None = None,
     format: str = "onnx",
     force: bool = False,
 ) -> dict[str, Any]:
     """Export the deterministic actor of a model to ``out``, with its metadata inside and beside it (``out.json``).
 
     :param model_or_path: a model of this package (SACN, EDAC, RORL, DASP), or the path of its zip
-    :param out: the file to write
+    :param out: the file to write (None: the model zip's name with the format's suffix, ``.onnx`` or ``.pt``; a
+        model object needs one)
     :param format: ``"onnx"`` (needs the ``onnx`` extra) or ``"torchscript"``
     :param force: replace ``out`` and ``out.json`` when they exist
     :return: the metadata written
@@ -475,6 +487,10 @@ def export_policy(
     check_bool("force", force)
     if format == "onnx":
         _import_onnx()  # before loading the model
+    if out is None:
+        if not isinstance(model_or_path, str | os.PathLike):
+            raise ValueError("out=None names the file after the model zip: give out=... to export a model object")
+        out = default_export_path(model_or_path, format)
     out = pathlib.Path(out)
     other = next((name for name, suffix in FORMATS.items() if name != format and out.suffix == suffix), None)
     if other is not None:
@@ -536,7 +552,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", help="the file to write (default: the zip's name with .onnx or .pt)")
     parser.add_argument("--force", action="store_true", help="replace the output and its .json when they exist")
     args = parser.parse_args(argv)
-    out = pathlib.Path(args.out) if args.out else saved_zip_path(args.model).with_suffix(FORMATS[args.format])
+    out = pathlib.Path(args.out) if args.out else default_export_path(args.model, args.format)
     try:
         metadata = export_policy(args.model, out, format=args.format, force=args.force)
     except (ExportError, FileExistsError, FileNotFoundError, ImportError, AtomicWriteError, ValueError) as exc:

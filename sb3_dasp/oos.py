@@ -1,4 +1,4 @@
-"""Out-of-sample MuJoCo (OOS-MuJoCo): perturbed evaluation of the DASP paper (section 5.2, Table 3).
+"""Out-of-sample MuJoCo (OOS-MuJoCo): perturbed evaluation of the DASP paper (section 5.2, Table 2).
 
 Two perturbations are available, both triggered once per episode after ``start_step`` agent steps:
 
@@ -100,6 +100,12 @@ class OOSWrapper(gym.Wrapper):
         check_choice("mode", mode, OOS_MODES)
         check_number("start_step", start_step, 1, integer=True)
         check_number("push_steps", push_steps, 1, integer=True)
+        time_limit = _time_limit(env)
+        if time_limit is not None and start_step >= time_limit:
+            raise ValueError(
+                f"start_step={start_step} is not below the episode limit of {time_limit} steps of the TimeLimit this "
+                f"wraps: no episode would be perturbed; pass a start_step below {time_limit}"
+            )
         self.level = level
         self.mode = mode
         self.start_step = start_step
@@ -110,7 +116,7 @@ class OOSWrapper(gym.Wrapper):
         self.n_perturbed_episodes = 0
         if mode == "freeze":
             self.freeze_steps = FREEZE_STEPS[level]
-            if _has_time_limit(env):
+            if time_limit is not None:
                 warnings.warn(
                     "OOSWrapper(mode='freeze') wraps a TimeLimit: the freeze steps count toward the time limit, "
                     "unlike OSR's protocol. Put the wrapper inside TimeLimit (see make_oos_env) to reproduce it.",
@@ -181,12 +187,13 @@ class OOSWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def _has_time_limit(env: gym.Env) -> bool:
+def _time_limit(env: gym.Env) -> int | None:
+    """The episode limit of the first ``TimeLimit`` among the wrappers of ``env`` (None without one)."""
     while isinstance(env, gym.Wrapper):
         if isinstance(env, TimeLimit):
-            return True
+            return int(env._max_episode_steps)
         env = env.env
-    return False
+    return None
 
 
 def make_oos_env(
@@ -236,13 +243,13 @@ def evaluate_oos(
     push_direction: tuple[float, float, float] = DEFAULT_PUSH_DIRECTION,
 ) -> list[dict[str, Any]]:
     """
-    OOS-MuJoCo evaluation (paper Table 3): score of a policy on the clean env and under each perturbation.
+    OOS-MuJoCo evaluation (paper Table 2): score of a policy on the clean env and under each perturbation.
 
     Every condition uses the same ``seed``, hence the same initial states (and, with ``deterministic=False``, the
     same draws of torch's random stream for the actions, so that a call is reproducible; torch's global stream is
     left as it was). The decrease is
     ``100 * (clean - perturbed) / |clean|`` of the score (the paper's formula, with ``clean`` this model's own clean
-    score on the same seeds, where the paper's Table 3 divides by its standard-benchmark score of Table 1;
+    score on the same seeds, where the paper's Table 2 divides by its standard-benchmark score of Table 1;
     ``|clean|`` keeps a drop positive when the clean score is negative; NaN when it is 0). Episodes that end before
     ``start_step`` are never perturbed and count as copies of their clean ones: ``perturbed_fraction`` says how many
     were perturbed (a policy that falls early is not tested by OOS-MuJoCo).

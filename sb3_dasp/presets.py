@@ -21,7 +21,8 @@ walker2d), so there it sets ``policy_smooth_eps`` alone. The paper's alpha is it
 printed actor weight, while the code that made the tables used lambda = 10 (:data:`AUTHORS_DASP_LAMBDA`) on its
 own density score, a different scale. The weight of the actor term belongs to the DASP model's score, so a DASP
 preset leaves it to the model, ``dasp_alpha=None`` (:data:`sb3_dasp.dasp.dasp.DASP_ALPHAS`: the authors' lambda for
-their model, ``policy_kwargs=dict(dasp_model="authors")``, 1 for the default one), and sets 0 where the authors
+their model, ``policy_kwargs=dict(dasp_model="authors")``, and for the paper's model with the latent forward model,
+1 for the default residual one), and sets 0 where the authors
 turn the term off; the critic term keeps their lambda. ``preset(name, alpha=...)`` sets ``dasp_alpha`` to a number,
 such as the paper's.
 """
@@ -29,6 +30,7 @@ such as the paper's.
 import re
 from typing import Any
 
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.validation import check_choice, check_number
 
 #: Weight of both DASP terms in the authors' code, on every dataset: the actor's density penalty
@@ -119,7 +121,7 @@ def _oos_row(
         "q_ood_uncertainty_reg_min": beta[1],
         "q_ood_uncertainty_decay": beta[2],
         # the perturbed settings name no ensemble size: the authors' default of 10
-        "n_critics": 10,
+        "n_critics": DEFAULT_N_CRITICS,
     }
 
 

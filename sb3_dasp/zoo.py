@@ -132,7 +132,7 @@ def sample_dasp_params(
 ) -> dict[str, Any]:
     """
     Sample DASP hyperparameters: RORL's, the weight of the DASP actor term (0.1-100: the default model's 1 and the
-    authors' 10, within the 0.01-100 of the paper's ablation, Table 5) and the score threshold ``dasp_tau`` (not
+    authors' 10, within the 0.01-100 of the paper's ablation, Table 4) and the score threshold ``dasp_tau`` (not
     with the authors' DASP model, see :func:`sampling_around`).
 
     :param trial: the Optuna trial

@@ -20,6 +20,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
 from sb3_dasp.common.buffers import OfflineReplayBuffer
@@ -390,7 +391,13 @@ BAD_COMMON = [
     (dict(precision="fp8"), "precision='fp8'"),
     (dict(normalize_observations="false"), "normalize_observations='false' must be True or False"),
     (dict(seed=-1), "seed=-1 must be an integer in [0, 4294967295]"),
-    (dict(target_entropy=float("nan")), "target_entropy=nan"),
+    (dict(target_entropy=float("nan")), "target_entropy=nan must be a finite number or 'auto'"),
+    (dict(target_entropy="Auto"), "target_entropy='Auto' must be a finite number or 'auto'"),
+    (dict(verbose=-1), "verbose=-1 must be an integer >= 0"),
+    (dict(policy_kwargs=dict(optimizer_kwargs=[("lr", 1e-3)])), "optimizer_kwargs=[('lr', 0.001)] must be a dict"),
+    (dict(policy_kwargs=dict(features_extractor_kwargs="none")), "features_extractor_kwargs='none' must be a dict"),
+    (dict(policy_kwargs=dict(share_features_extractor="False")), "share_features_extractor='False' must be True or"),
+    (dict(policy_kwargs=dict(normalize_images=1)), "normalize_images=1 must be True or False"),
     (dict(policy_kwargs=dict(use_sde=True)), "policy_kwargs['use_sde']=True: gSDE is exploration noise"),
     (dict(batch_size=100_000), "batch_size=100000 is larger than dataset"),
 ]
@@ -407,6 +414,7 @@ BAD_RORL = [
     (dict(q_ood_eps=float("inf")), "q_ood_eps=inf"),
     (dict(q_ood_uncertainty_decay=-1e-6), "q_ood_uncertainty_decay=-1e-06"),
     (dict(q_ood_uncertainty_reg=1.0, q_ood_uncertainty_reg_min=2.0), "q_ood_uncertainty_reg_min=2.0 is above"),
+    (dict(n_critics=1), "q_ood_reg=0.5 penalises the critics' standard deviation, which needs two members"),
 ]
 BAD = {
     SACN: BAD_COMMON,
@@ -432,6 +440,10 @@ BAD = {
             dict(dasp_pretrain_steps=0),
             "dasp_pretrain_steps=0 with dasp_finetune=None: the paper DASP model would never",
         ),
+        (
+            dict(dasp_pretrain_steps=0, dasp_finetune=True),
+            "dasp_pretrain_steps=0 with dasp_tau='auto': tau is the median density loss of the pretrained paper",
+        ),
         (dict(policy_kwargs=dict(dasp_hidden_dim=0)), "dasp_hidden_dim=0 must be an integer >= 1"),
         (dict(policy_kwargs=dict(dasp_z_dim=0)), "dasp_z_dim=0 must be an integer >= 1"),
         (dict(policy_kwargs=dict(dasp_learning_rate=0.0)), "dasp_learning_rate=0.0 must be a number > 0"),
@@ -455,7 +467,7 @@ def test_bad_arguments(algo, hopper_dataset, kwargs, match):
 def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hopper_dataset, tmp_path):
     make(algo, hopper_dataset).save(tmp_path / "model")
     for kwargs, match in BAD[algo]:  # those that load() can change: not the networks' nor the dataset's
-        learn_time = kwargs == dict(dasp_pretrain_steps=0)  # checked when the loaded model learns: see the next test
+        learn_time = kwargs.get("dasp_pretrain_steps") == 0  # checked when the loaded model learns: see the next test
         if (
             not learn_time
             and not {"policy_kwargs", "n_critics", "batch_size", "normalize_observations"} & kwargs.keys()
@@ -472,6 +484,21 @@ def test_load_checks_the_settings_it_changes_as_the_constructor_does(algo, hoppe
     model = algo.load(tmp_path / "model", custom_objects={"learning_rate": 0.0}, seed=3, buffer_size=1)
     assert model.learning_rate == 0.0 and model.seed == 3
     assert algo.load(tmp_path / "model", gamma=0.9, verbose=0, tensorboard_log=None).gamma == 0.9
+
+
+@algos
+def test_the_policy_class_is_checked(algo, hopper_dataset):
+    """A policy class that is not the algorithm's (SB3's SACPolicy, or the base policy for DASP) is refused at
+    construction, before the dataset is read; a subclass of the algorithm's policy is taken."""
+    base = algo.policy_aliases["MlpPolicy"]
+    for policy in (SACPolicy, base(hopper_dataset.observation_space, hopper_dataset.action_space, lambda _: 3e-4)):
+        with pytest.raises(ValueError, match=f"must be 'MlpPolicy' or a subclass of {algo.__name__}'s policy"):
+            algo(policy, dataset=hopper_dataset, **ALGOS[algo])
+    if algo is DASP:
+        with pytest.raises(ValueError, match="subclass of DASP's policy sb3_dasp.dasp.policies.DASPPolicy"):
+            algo(OfflineSACPolicy, dataset=hopper_dataset, **ALGOS[algo])
+    subclass = type("MyPolicy", (base,), {})
+    assert type(algo(subclass, dataset=hopper_dataset, **ALGOS[algo]).policy) is subclass
 
 
 def test_load_judges_the_changes_not_the_saved_model(hopper_dataset, tmp_path):

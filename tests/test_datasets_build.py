@@ -104,6 +104,11 @@ def test_replay_refuses_a_pickle_that_is_not_a_replay_buffer(tmp_path: Path, cap
     with pytest.raises(SystemExit) as refused:
         main(["replay", str(tmp_path / "other.pkl"), "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/r-v0"])
     assert refused.value.code == 2 and "holds a dict, not an SB3 ReplayBuffer" in capsys.readouterr().err
+    for name, content in (("empty.pkl", b""), ("text.pkl", b"no pickle")):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(SystemExit) as refused:
+            main(["replay", str(tmp_path / name), "--env", "Pendulum-v1", "--dataset-id", "local/pendulum/r-v0"])
+        assert refused.value.code == 2 and f"{name} is no pickled replay buffer" in capsys.readouterr().err
 
 
 def test_threads_below_one_are_refused(capsys: pytest.CaptureFixture, datasets_path: Path) -> None:
@@ -177,6 +182,8 @@ def test_env_reference_scores() -> None:
     assert env_reference_scores("Pendulum-v1", -1600.0, 0.0) == (-1600.0, 0.0, "given")
     with pytest.raises(ValueError, match="give both or neither"):
         env_reference_scores("Hopper-v5", ref_min_score=0.0)
+    with pytest.raises(ValueError, match="Unknown environment id 'hopper-v5'"):
+        env_reference_scores("hopper-v5")  # not Hopper's references, nor none without a word
 
 
 def test_collect_checkpoint_seeded(behavior: Path) -> None:
@@ -337,6 +344,8 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
     for bad_ids in (ids["random"], []):  # a string would be read one letter at a time
         with pytest.raises(ValueError, match=r"source_ids=.* must be a list of dataset ids"):
             combine(bad_ids, "local/pendulum/none-v0")
+    with pytest.raises(ValueError, match=r"names \['local/pendulum/random-v0'\] twice: give each dataset once"):
+        combine([ids["random"], ids["expert"], ids["random"]], "local/pendulum/none-v0")
     for bad in (dict(deterministic="no"), dict(seed=-1), dict(chunk_steps="10")):
         with pytest.raises(ValueError, match=f"{next(iter(bad))}={next(iter(bad.values()))!r} must be"):
             collect("Pendulum-v1", "local/pendulum/none-v0", **bad)  # type: ignore[arg-type]
@@ -371,6 +380,21 @@ def test_every_transform_and_its_options_from_the_command_line(behavior: Path, t
         load_policy(tmp_path / "actor.zip", "Pendulum-v1").predict(obs, deterministic=True)[0],
         load_policy(checkpoint, "Pendulum-v1").predict(obs, deterministic=True)[0],
     )
+    # a model of this package is a behaviour policy too, loaded by its own algorithm (SAC.load refuses its zip)
+    offline = SACN(
+        "MlpPolicy", dataset=ids["expert"], n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[8]), seed=0
+    )
+    offline.save(tmp_path / "sacn")
+    loaded = load_policy(tmp_path / "sacn.zip", "Pendulum-v1")
+    assert type(loaded) is SACN
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], offline.predict(obs, deterministic=True)[0]
+    )
+    sacn_data = ["--dataset-id", "local/pendulum/sacn-v0", "--size", "20"]
+    main(["collect", "Pendulum-v1", *sacn_data, "--policy", str(tmp_path / "sacn.zip")])
+    assert minari.load_dataset("local/pendulum/sacn-v0").total_steps == 20
+    with pytest.raises(ValueError, match="has observation_space"):
+        load_policy(tmp_path / "sacn.zip", "MountainCarContinuous-v0")
 
 
 def test_refuses_overwrite_unless_force(capsys: pytest.CaptureFixture, datasets_path: Path) -> None:
@@ -454,6 +478,12 @@ def test_the_python_api_refuses_what_the_command_line_would(datasets_path: Path,
         train_behavior("Pendulum-v1", steps=100, every=0, out_dir=tmp_path / "run")
     with pytest.raises(ValueError, match="force='no' must be True or False"):
         train_behavior("Pendulum-v1", steps=100, every=100, out_dir=tmp_path / "run", force="no")
+    with pytest.raises(ValueError, match="steps=250 is not a multiple of every=100 .*: the last 50 steps"):
+        train_behavior("Pendulum-v1", steps=250, every=100, learning_starts=50, out_dir=tmp_path / "run")
+    with pytest.raises(ValueError, match="learning_starts=100 is not below steps=100"):
+        train_behavior("Pendulum-v1", steps=100, every=100, learning_starts=100, out_dir=tmp_path / "run")
+    with pytest.raises(ValueError, match="verbose=-1 must be an integer >= 0"):
+        train_behavior("Pendulum-v1", steps=100, every=100, verbose=-1, out_dir=tmp_path / "run")
     with pytest.raises(ValueError, match="force=1 must be True or False"):
         export_policy(tmp_path / "sac.zip", tmp_path / "actor.zip", force=1)
     assert not (tmp_path / "run").exists() and not (tmp_path / "actor.zip").exists()

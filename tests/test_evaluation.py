@@ -363,6 +363,7 @@ def test_callback_refuses_an_earlier_runs_files_and_bad_counts(datasets, tmp_pat
         (dict(deterministic="False"), "deterministic='False' must be True or False"),
         (dict(render=1), "render=1 must be True or False"),
         (dict(warn=None), "warn=None must be True or False"),
+        (dict(verbose=-1), "verbose=-1 must be an integer >= 0"),
     )
     for kwargs, match in refused:
         with pytest.raises(ValueError, match=match):

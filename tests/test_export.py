@@ -27,6 +27,7 @@ from sb3_dasp.export import (
     FORMATS,
     DeterministicActor,
     ExportError,
+    default_export_path,
     export_metadata,
     export_policy,
     load_model,
@@ -193,6 +194,16 @@ def test_exported_actor_matches_predict(train, tmp_path, algorithm, format):
     single = rollout[0] if format == "torchscript" else rollout[:1]
     batches = {"random": random, "rollout": rollout, "single": single}
     assert_matches_predict(model, batches, exported_actions(out, format, batches, tmp_path))
+
+
+def test_export_names_the_file_after_the_zip_by_default(train, tmp_path):
+    source = tmp_path / "my_model.zip"
+    source.write_bytes(train("SACN").read_bytes())
+    assert default_export_path(tmp_path / "my_model", "torchscript") == tmp_path / "my_model.pt"
+    export_policy(tmp_path / "my_model", format="torchscript")  # as SB3's load: .zip added
+    assert (tmp_path / "my_model.pt").is_file() and (tmp_path / "my_model.pt.json").is_file()
+    with pytest.raises(ValueError, match="out=None names the file after the model zip: give out="):
+        export_policy(load_model(source), format="torchscript")
 
 
 def test_export_holds_the_deterministic_actor_only(train, tmp_path):

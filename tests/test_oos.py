@@ -8,6 +8,7 @@ import sb3_dasp.oos as oos
 from sb3_dasp.oos import (
     FREEZE_STEPS,
     OOS_LEVELS,
+    OOS_MODES,
     PUSH_WEIGHT_MULTIPLES,
     OOSWrapper,
     evaluate_oos,
@@ -189,10 +190,22 @@ def test_bad_arguments(kwargs, match):
         OOSWrapper(gym.make("Hopper-v5", max_episode_steps=-1), **kwargs)
 
 
+def test_a_start_step_past_the_wrapped_time_limit_is_refused():
+    """Around a TimeLimit (freeze steps counted) or inside one (make_oos_env), a start step at or past the episode
+    limit would never perturb: refused, naming the limit."""
+    for mode in OOS_MODES:
+        with pytest.raises(ValueError, match="start_step=10 is not below the episode limit of 10 steps"):
+            OOSWrapper(gym.make("Hopper-v5", max_episode_steps=10), mode=mode, start_step=10)
+    with pytest.warns(UserWarning, match="count toward the time limit"):
+        assert OOSWrapper(gym.make("Hopper-v5", max_episode_steps=10), start_step=9).start_step == 9
+    with pytest.raises(ValueError, match="start_step=10 is not below OOSCounting-v0's episode limit of 10 steps"):
+        make_oos_env(COUNTING_ID, start_step=10)
+
+
 @pytest.mark.parametrize("env_id", ["InvertedPendulum-v5", "Pendulum-v1"])
 def test_push_needs_torso(env_id):
     with pytest.raises(ValueError, match=r"'torso'.*mode='freeze'"):
-        OOSWrapper(gym.make(env_id), mode="push")
+        OOSWrapper(gym.make(env_id), mode="push", start_step=10)
 
 
 def test_evaluate_oos_freeze_scores_and_decrease():

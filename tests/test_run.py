@@ -367,7 +367,7 @@ def test_config_algorithm():
 
 def test_presets():
     args = run.parse_args(["--preset", "sizes", "--namespace", "bench", "--size", "100000"])
-    assert args.datasets == [f"bench/hopper/medium-{n}-v0" for n in (20000, 50000, 80000)]
+    assert args.datasets == [f"bench/hopper/medium-{n}-v0" for n in (20000, 40000, 60000, 80000)]
     args = run.parse_args(["--preset", "oos"])
     assert args.oos and args.datasets == ["local/hopper/medium-v0"] and args.configs[0] == "dasp-oos-a1-res"
     # the grids' DASP is the package's default: the same arguments as DASP's defaults under the preset

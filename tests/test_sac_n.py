@@ -126,6 +126,11 @@ def test_auto_precision_looks_at_the_hardware(monkeypatch):
     assert resolve_precision("auto", th.device("cpu")) == "bf16"
     with pytest.raises(ValueError, match="fp16"):
         resolve_precision("fp16", th.device("cpu"))
+    for supported, auto in ((True, "bf16"), (False, "fp32")):  # a GPU (none is needed: only its answer is asked)
+        monkeypatch.setattr(th.cuda, "is_bf16_supported", lambda supported=supported: supported)
+        assert resolve_precision("auto", th.device("cuda")) == auto
+    with pytest.raises(ValueError, match="precision='bf16' on cuda, a GPU without bf16 support: pass precision='fp32'"):
+        resolve_precision("bf16", th.device("cuda"))  # before any work, not at the first autocast
 
 
 # bad input: each raises a clear error before any training

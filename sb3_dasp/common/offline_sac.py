@@ -37,7 +37,13 @@ from sb3_dasp.common.settings import (
     unknown_settings_message,
 )
 from sb3_dasp.common.torch_utils import random_states, set_random_states
-from sb3_dasp.common.validation import check_bool, check_ent_coef, check_kwargs, check_number
+from sb3_dasp.common.validation import (
+    check_bool,
+    check_ent_coef,
+    check_kwargs,
+    check_number,
+    check_target_entropy,
+)
 from sb3_dasp.datasets.loading import (
     check_env_id_matches,
     check_env_matches,
@@ -125,6 +131,7 @@ class OfflineSAC(SAC):
     ):
         if unknown:
             raise TypeError(unknown_settings_message(type(self), OfflineSAC, unknown, f"{type(self).__name__}()"))
+        self._check_policy_class(policy)
         if not callable(learning_rate):
             check_number("learning_rate", learning_rate, 0.0, low_open=True)
         check_number("batch_size", batch_size, 1, integer=True)
@@ -132,8 +139,8 @@ class OfflineSAC(SAC):
         check_number("gamma", gamma, 0.0, 1.0)
         check_ent_coef(ent_coef)
         check_number("target_update_interval", target_update_interval, 1, integer=True)
-        if target_entropy != "auto":
-            check_number("target_entropy", target_entropy)
+        check_target_entropy(target_entropy)
+        check_number("verbose", verbose, 0, integer=True)
         check_number("n_critics", n_critics, 1, integer=True)
         check_bool("normalize_observations", normalize_observations)
         check_bool("download", download)
@@ -208,6 +215,19 @@ class OfflineSAC(SAC):
             check_env_id_matches(self._dataset, self._env_id())
         if _init_setup_model:
             self._setup_model()
+
+    def _check_policy_class(self, policy: Any) -> None:
+        """Refuse a policy class the algorithm cannot train (SB3's own ``SACPolicy``, say): it would fail at the
+        first gradient step, after the dataset was read.
+
+        :param policy: the policy passed to the constructor (a name is checked when SB3 resolves it)
+        """
+        base = self.policy_aliases["MlpPolicy"]
+        if not isinstance(policy, str) and not (isinstance(policy, type) and issubclass(policy, base)):
+            raise ValueError(
+                f"policy={policy!r} must be 'MlpPolicy' or a subclass of {type(self).__name__}'s policy "
+                f"{base.__module__}.{base.__name__} (the class itself, not an instance)"
+            )
 
     def _check_env(self, env: GymEnv | str | None) -> None:
         """Refuse an env that offline training cannot use as given: a non-Box action space, several envs, or

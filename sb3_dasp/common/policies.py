@@ -17,7 +17,7 @@ from torch import nn
 
 from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS, EnsembleLinear, VectorizedCritic
 from sb3_dasp.common.torch_utils import HALF_LOG_2PI, fp32_output
-from sb3_dasp.common.validation import check_choice
+from sb3_dasp.common.validation import check_bool, check_choice, check_kwargs
 
 #: Hidden layers of actor and critics: three of 256, as in the RORL and DASP code (and CORL's SAC-N and EDAC).
 DEFAULT_NET_ARCH = [256, 256, 256]
@@ -264,6 +264,10 @@ class OfflineSACPolicy(SACPolicy):
             )
         check_choice("weight_init", weight_init, WEIGHT_INITS)
         _check_net_arch(net_arch)
+        check_kwargs("features_extractor_kwargs", features_extractor_kwargs)
+        check_kwargs("optimizer_kwargs", optimizer_kwargs)
+        check_bool("normalize_images", normalize_images)
+        check_bool("share_features_extractor", share_features_extractor)
         for name, value, base, kind in (
             ("activation_fn", activation_fn, nn.Module, "torch.nn.Module class, e.g. torch.nn.Tanh"),
             (

@@ -61,6 +61,11 @@ def resolve_precision(precision: str, device: th.device) -> str:
     :return: ``"fp32"`` or ``"bf16"``
     """
     check_precision(precision)
+    if precision == "bf16" and device.type == "cuda" and not th.cuda.is_bf16_supported():
+        raise ValueError(
+            f"precision='bf16' on {device}, a GPU without bf16 support: pass precision='fp32' (or 'auto', which picks "
+            "it there)"
+        )
     if precision != "auto":
         return precision
     if device.type == "cuda":

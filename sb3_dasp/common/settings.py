@@ -39,9 +39,10 @@ ONLINE_ONLY_KEYS = (
     "action_noise",
     "stats_window_size",  # the window of rollout episodes' statistics: offline training has no rollouts
 )
-#: Constructor arguments that ``load`` does not check again: objects, places and verbosity, not settings.
+#: Constructor arguments that ``load`` does not check again: objects and places, not settings (the policy class,
+#: the device and ``download`` are checked by ``load`` itself).
 UNCHECKED_ON_LOAD = frozenset(
-    {"policy", "env", "dataset", "download", "device", "tensorboard_log", "verbose", "_init_setup_model"}
+    {"policy", "env", "dataset", "download", "device", "tensorboard_log", "_init_setup_model"}
 )
 
 

@@ -84,6 +84,20 @@ def _range(low: float | None, high: float | None, low_open: bool) -> str:
     return f" in {'(' if low_open else '['}{low}, {high}]"
 
 
+def check_target_entropy(target_entropy: Any) -> None:
+    """Refuse a target entropy that is neither a finite number nor ``"auto"`` (-dim(A), SB3's).
+
+    :param target_entropy: the argument
+    :raises ValueError: naming the value and the accepted forms
+    """
+    if target_entropy == "auto":
+        return
+    try:
+        check_number("target_entropy", target_entropy)
+    except ValueError:
+        raise ValueError(f"target_entropy={target_entropy!r} must be a finite number or 'auto'") from None
+
+
 def check_ent_coef(ent_coef: Any) -> None:
     """Refuse an entropy coefficient that is neither a number >= 0 (0: no entropy bonus) nor ``"auto"`` /
     ``"auto_<positive initial value>"``.

@@ -60,7 +60,7 @@ class DASP(RORL):
       with the residual forward model by default, the policy's ``dasp_forward_model``): the score is
       R(s, a) = ``-max(L(s, a, s'_hat), tau)`` in nats per state dimension, the penalty ``max(L, tau)``;
     - ``"authors"`` (:class:`~sb3_dasp.dasp.authors_model.AuthorsDASPModel`, the VAE of the authors' code): the penalty
-      is the authors' loss R(s, a) itself, unclipped, and the score -R.
+      is the authors' loss at (s, a) itself, unclipped, and the score R minus that loss.
 
     On top of RORL's terms DASP adds:
 
@@ -70,8 +70,8 @@ class DASP(RORL):
       off the data are pushed toward consequences where the data is;
     - inside ``q_smooth`` (critics): each member's Q at a perturbed state is pulled toward its Q at the dataset
       state minus ``dasp_critic_lambda`` times the model's critic penalty at the perturbed state and the dataset
-      action (detached): ``max(L(s_hat, a) - tau, 0)`` for the paper's model, R(s_hat, a) for the authors'; so
-      that values fall where the consequences leave the data.
+      action (detached): ``max(L(s_hat, a) - tau, 0)`` for the paper's model, the authors' loss at (s_hat, a) for
+      theirs; so that values fall where the consequences leave the data.
 
     The DASP model is pretrained for ``dasp_pretrain_steps`` at the first ``learn()`` (Algorithm 1), then frozen,
     or trained on each step's batch after the actor's and critics' updates with ``dasp_finetune=True``. Both
@@ -173,6 +173,13 @@ class DASP(RORL):
                 "(dasp_pretrain_steps > 0), finetune it (dasp_finetune=True), or turn the terms off (dasp_alpha=0, "
                 "dasp_critic_lambda=0)"
             )
+        untrained = self.uses_dasp and not model.is_trained and self.pretrain_steps == 0
+        if untrained and model.clipped and self.dasp_tau == "auto":
+            raise ValueError(
+                f"dasp_pretrain_steps=0 with dasp_tau='auto': tau is the median density loss of the pretrained "
+                f"{self.policy.dasp_model_kind} DASP model, and would be set from the untrained one; pretrain it "
+                "(dasp_pretrain_steps > 0) or give dasp_tau a number"
+            )
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -231,6 +238,7 @@ class DASP(RORL):
             raise ValueError("This model has no dataset: pass dataset=... to DASP(...) or set_dataset()")
         n_steps = self.pretrain_steps if n_steps is None else n_steps
         check_number("n_steps", n_steps, 0, integer=True)
+        check_bool("progress_bar", progress_bar)
         if log_interval is not None:
             check_number("log_interval", log_interval, 1, integer=True)
         if not hasattr(self, "_logger"):  # called on its own, before any learn()

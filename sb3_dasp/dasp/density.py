@@ -15,6 +15,7 @@ from sb3_dasp.common.validation import check_choice, check_number
 if TYPE_CHECKING:
     from sb3_dasp.dasp.authors_model import AuthorsLossTerms
 
+#: The range of the DASP model's Gaussians' log std (the same numbers as the actor's bounds, set on their own).
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 #: The forward models of :class:`DASPModel`.
 FORWARD_MODELS = ("latent", "residual")
@@ -254,7 +255,7 @@ class BaseDASPModel(nn.Module):
         return self.penalty(obs, actions) - self.penalty_floor
 
     def safety_score(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor | None = None) -> th.Tensor:
-        """The safety measure of the paper's validity study (Table 4): mean of ``exp(R(s, a)) = exp(-penalty)``
+        """The safety measure of the paper's validity study (Table 3): mean of ``exp(R(s, a)) = exp(-penalty)``
         over the batch, in (0, exp(-tau)] for the paper's model.
 
         :param obs: states, raw units

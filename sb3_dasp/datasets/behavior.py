@@ -143,9 +143,18 @@ def train_behavior(
     check_number("learning_starts", learning_starts, 0, integer=True)
     check_number("n_eval_episodes", n_eval_episodes, 1, integer=True)
     check_bool("save_replay_buffer", save_replay_buffer)
+    check_number("verbose", verbose, 0, integer=True)
     check_bool("force", force)  # every argument is checked before an earlier run's files are removed
-    if steps < every:
-        raise ValueError(f"--every {every} must be positive and at most --steps {steps}.")
+    if steps % every != 0:
+        raise ValueError(
+            f"steps={steps} is not a multiple of every={every} (--steps, --every): the last {steps % every} steps "
+            "would not be checkpointed; pass a multiple"
+        )
+    if learning_starts >= steps:
+        raise ValueError(
+            f"learning_starts={learning_starts} is not below steps={steps} (--learning-starts, --steps): every "
+            "checkpoint would be a random policy"
+        )
     out = Path(out_dir)
     prefix = checkpoint_prefix(env_id)
     written = re.compile(rf"{re.escape(prefix)}-(\d+\.zip|\d+-replay_buffer\.pkl|returns\.csv)")  # what a run writes
@@ -219,7 +228,8 @@ def load_policy(policy: PolicyLike, env_id: str = "Hopper-v5") -> SAC | Actor | 
     Load a behaviour policy and check that its spaces fit the environment.
 
     :param policy: ``"random"`` (returns ``None``), the level of a shipped policy (``"medium"``), the path of an
-        SB3 SAC model zip (``SAC.load``) or of an actor file written by :func:`export_policy` (``Actor.load``).
+        SB3 SAC model zip (``SAC.load``), of a model zip of this package (loaded by its own algorithm), or of an
+        actor file written by :func:`export_policy` (``Actor.load``).
     :param env_id: Gymnasium environment id the policy will act in.
     :return: An object with ``predict(observations, deterministic)``, or ``None`` for uniform random actions.
     """
@@ -236,19 +246,36 @@ def load_policy(policy: PolicyLike, env_id: str = "Hopper-v5") -> SAC | Actor | 
         )
     with path.open("rb") as file:  # an SB3 model zip has a "data" member, a torch file (the actor) does not
         is_model = zipfile.is_zipfile(file) and "data" in zipfile.ZipFile(file).namelist()
+    if is_model and "algorithm" in read_saved_data(path):  # a model of this package (SACN, ..., DASP)
+        from sb3_dasp.export import algorithm_of_zip  # imported here: the algorithms import this subpackage
+
+        return _check_policy_spaces(algorithm_of_zip(path).load(path, device="cpu"), path, env_id)
     try:
         model = SAC.load(path, device="cpu") if is_model else Actor.load(str(path), device="cpu")
     except Exception as error:  # a damaged zip, or a file of another kind: torch and SB3 raise many types
         raise ValueError(
             f"Policy {path} is neither an SB3 SAC model zip nor an actor file ({type(error).__name__}: {error}): "
-            "give a train-behavior checkpoint or an export-policy file."
+            "give a train-behavior checkpoint, a model zip of sb3_dasp or an export-policy file."
         ) from None
+    return _check_policy_spaces(model, path, env_id)
+
+
+def _check_policy_spaces(model: SAC | Actor, path: Path, env_id: str) -> SAC | Actor:
+    """Refuse a policy whose spaces are not the environment's.
+
+    :param model: the loaded policy
+    :param path: its file, named in the error
+    :param env_id: the environment it will act in
+    :return: ``model``
+    """
     env = gym.make(env_id)
-    for name in ("observation_space", "action_space"):
-        if getattr(model, name) != getattr(env, name):
-            raise ValueError(
-                f"Policy {path} has {name} {getattr(model, name)} but {env_id} has {getattr(env, name)}: "
-                f"use a policy trained on {env_id}."
-            )
-    env.close()
+    try:
+        for name in ("observation_space", "action_space"):
+            if getattr(model, name) != getattr(env, name):
+                raise ValueError(
+                    f"Policy {path} has {name} {getattr(model, name)} but {env_id} has {getattr(env, name)}: "
+                    f"use a policy trained on {env_id}."
+                )
+    finally:
+        env.close()
     return model

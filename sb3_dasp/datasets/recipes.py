@@ -13,18 +13,21 @@ from sb3_dasp.datasets.rollout import collect
 from sb3_dasp.datasets.transforms import combine, load_replay_buffer, mix, replay, subset
 
 #: The paper's expert and random mixes (section 5.3): the proportions of random transitions.
-MIX_RANDOM_RATIOS = (0.5, 0.7, 0.9)
-#: The paper's smaller datasets (section 5.4): the fractions of the medium dataset kept.
-SUBSET_FRACTIONS = (0.2, 0.5, 0.8)
+MIX_RANDOM_RATIOS = (0.5, 0.6, 0.7, 0.8, 0.9)
+#: The paper's smaller datasets (section 5.4: 0.2 to 0.8 million transitions of a 1M medium dataset): the
+#: fractions of the medium dataset kept.
+SUBSET_FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 
-#: Checkpoint steps of the Hopper-v5 behaviour run in ``/work/shared/behavior`` (see its README).
+#: Checkpoint steps of the Hopper-v5 behaviour run in the project's ``shared/behavior`` (see its README).
 HOPPER_MEDIUM_STEPS = 125_000
 HOPPER_EXPERT_STEPS = 400_000
 HOPPER_REPLAY_STEPS = (25_000, 50_000, 75_000, 100_000, 125_000)
+#: Where that run lies for a checkout run from its root: the project's ``shared`` folder beside it.
+DEFAULT_BEHAVIOR_DIR = "../shared/behavior"
 
 
 def hopper_recipe(
-    behavior_dir: str | Path = "../shared/behavior",
+    behavior_dir: str | Path = DEFAULT_BEHAVIOR_DIR,
     size: int = 1_000_000,
     namespace: str = "local",
     seed: int = 0,
@@ -52,7 +55,8 @@ def hopper_recipe(
 
     Every input and output is checked before any dataset is written.
 
-    :param behavior_dir: Folder of the checkpoints.
+    :param behavior_dir: Folder of the checkpoints (relative to the working directory; the default is the
+        project's behaviour run beside a checkout run from its root).
     :param size: Number of transitions of the collected levels.
     :param namespace: Minari namespace of the dataset ids.
     :param seed: Base seed: the collections use ``seed``, ``seed + 1``, ... and the mixes and subsets ``seed``.

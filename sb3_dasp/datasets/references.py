@@ -57,12 +57,13 @@ def env_reference_scores(
     """
     Reference returns of an environment id for :func:`minari.get_normalized_score` (for a dataset's metadata).
 
-    :param env_id: Gymnasium environment id.
+    :param env_id: Gymnasium environment id (registered).
     :param ref_min_score: Return of a random policy; give it with ``ref_max_score`` or not at all.
     :param ref_max_score: Return of an expert policy.
     :return: ``(ref_min_score, ref_max_score, source)``: the given scores (source ``"given"``), else D4RL's for
         a known environment name (source ``"D4RL <name>"``), else ``(None, None, "none")``.
     """
+    check_env_id(env_id)  # a misspelt id would find no references and say nothing
     if (ref_min_score is None) != (ref_max_score is None):
         raise ValueError(
             f"Got ref_min_score={ref_min_score} and ref_max_score={ref_max_score}: give both or neither "

@@ -7,6 +7,7 @@ with), the first source's reference scores, and names its sources in its provena
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -216,6 +217,9 @@ def combine(source_ids: Sequence[str], dataset_id: str, force: bool = False) -> 
     """
     if isinstance(source_ids, str) or not source_ids:  # a string would be read one letter at a time
         raise ValueError(f"source_ids={source_ids!r} must be a list of dataset ids, e.g. [medium_id, expert_id]")
+    repeated = sorted({source_id for source_id in source_ids if list(source_ids).count(source_id) > 1})
+    if repeated:
+        raise ValueError(f"source_ids={list(source_ids)!r} names {repeated} twice: give each dataset once")
     check_new_dataset_id(dataset_id, force, source_ids)
     sources = [resolve_dataset(source_id, download=False) for source_id in source_ids]
     env_spec = _source_env_spec(sources)  # what minari.combine_datasets checks, with clearer messages
@@ -296,18 +300,27 @@ def load_replay_buffer(buffer_path: str | Path, env_id: str = "Hopper-v5") -> Re
     :return: The replay buffer.
     :raises ValueError: for a file that holds no replay buffer, or one of other spaces
     """
-    buffer = load_from_pkl(buffer_path)
+    try:
+        buffer = load_from_pkl(buffer_path)
+    except (pickle.UnpicklingError, EOFError) as error:
+        raise ValueError(
+            f"{buffer_path} is no pickled replay buffer ({type(error).__name__}: {error}): give a file that "
+            "train-behavior --save-replay-buffer wrote."
+        ) from None
     if not isinstance(buffer, ReplayBuffer):
         raise ValueError(
             f"{buffer_path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer: give a file that "
             "train-behavior --save-replay-buffer wrote."
         )
     env = gym.make(env_id)
-    if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
-        raise ValueError(
-            f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in (--env)."
-        )
-    env.close()
+    try:
+        if buffer.observation_space != env.observation_space or buffer.action_space != env.action_space:
+            raise ValueError(
+                f"Replay buffer {buffer_path} does not fit the spaces of {env_id}: give the env it was filled in "
+                "(--env)."
+            )
+    finally:
+        env.close()
     return buffer
 
 

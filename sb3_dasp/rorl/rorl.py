@@ -8,6 +8,7 @@ import torch as th
 from minari import MinariDataset
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_dasp.common.ensemble import DEFAULT_N_CRITICS
 from sb3_dasp.common.policies import OfflineSACPolicy
 from sb3_dasp.common.precision import full_precision
 from sb3_dasp.common.torch_utils import kl_diag_normal, perturb
@@ -47,7 +48,9 @@ class RORL(SACN):
       ``q_ood_uncertainty_reg_min``.
 
     Parameter names are RORL's, so its per-dataset configurations map one to one (``sb3_dasp.presets``); the
-    defaults are its hopper-medium settings. A term whose weight is 0 is not computed: with every weight at 0
+    defaults are the values of its hopper-medium settings, whose radii are in state stds: the authors normalise the
+    states, and ``preset("hopper-medium", "rorl")`` does so too (``normalize_observations=True``), while by default
+    the radii apply to the raw states. A term whose weight is 0 is not computed: with every weight at 0
     RORL is SAC-N, bit for bit.
 
     :param policy: the policy model (``"MlpPolicy"``)
@@ -57,11 +60,12 @@ class RORL(SACN):
     :param policy_smooth_eps: radius of the policy-smoothing perturbations (raw state units, or state stds with
         ``normalize_observations``)
     :param policy_smooth_reg: weight of the policy-smoothing term
-    :param q_smooth_eps: radius of the Q-smoothing perturbations
+    :param q_smooth_eps: radius of the Q-smoothing perturbations (in the units of ``policy_smooth_eps``)
     :param q_smooth_reg: weight of the Q-smoothing term
     :param q_smooth_tau: expectile of the Q-smoothing loss, in [0, 1] (the weight of a perturbed Q below the clean)
-    :param q_ood_eps: radius of the perturbations at which OOD actions are penalised (0: the dataset states)
-    :param q_ood_reg: weight of the OOD-action term
+    :param q_ood_eps: radius of the perturbations at which OOD actions are penalised (0: the dataset states; in the
+        units of ``policy_smooth_eps``)
+    :param q_ood_reg: weight of the OOD-action term (needs ``n_critics >= 2`` when positive)
     :param q_ood_uncertainty_reg: the uncertainty weight beta at the first gradient step
     :param q_ood_uncertainty_reg_min: the value beta decays to, at most ``q_ood_uncertainty_reg``
     :param q_ood_uncertainty_decay: how much beta falls per gradient step
@@ -101,6 +105,13 @@ class RORL(SACN):
         ):
             check_number(name, value, 0.0)
         check_number("q_smooth_tau", q_smooth_tau, 0.0, 1.0)
+        n_critics = kwargs.get("n_critics", DEFAULT_N_CRITICS)
+        check_number("n_critics", n_critics, 1, integer=True)
+        if q_ood_reg > 0 and n_critics < 2:  # the standard deviation of one member is NaN
+            raise ValueError(
+                f"q_ood_reg={q_ood_reg} penalises the critics' standard deviation, which needs two members: "
+                f"n_critics={n_critics} must be >= 2, or pass q_ood_reg=0"
+            )
         if q_ood_uncertainty_reg_min > q_ood_uncertainty_reg:
             raise ValueError(
                 f"q_ood_uncertainty_reg_min={q_ood_uncertainty_reg_min} is above the start value "
