@@ -280,7 +280,7 @@ class NormalizedEvalCallback(EvalCallback):
             self.n_calls = start
         self._continues = True  # the files are this callback's own from now on: another learn() goes on with them
 
-    def load_evaluations(self, path: str, until: int) -> None:
+    def load_evaluations(self, path: str, until: int | None = None) -> None:
         """Take up the evaluations a stopped run wrote, so that ``evaluations.npz`` and the best model go on where
         it stopped: those of ``path`` up to step ``until`` (the step of the saved model that is continued; a later
         one, written before the run stopped, is dropped and made again).
@@ -293,9 +293,11 @@ class NormalizedEvalCallback(EvalCallback):
         ``overwrite=True``), as for a new run. The next ``learn()`` must start at step ``until`` or later.
 
         :param path: the stopped run's ``evaluations.npz``
-        :param until: the step the continued model starts from
+        :param until: the step the continued model starts from (None: the last evaluation's, the step of the
+            ``last_model.zip`` this callback saved there)
         """
-        check_number("until", until, 0, integer=True)
+        if until is not None:
+            check_number("until", until, 0, integer=True)
         with np.load(path) as saved:
             missing = [key for key in ("timesteps", "results", "ep_lengths") if key not in saved]
             if missing:
@@ -314,6 +316,8 @@ class NormalizedEvalCallback(EvalCallback):
                     f"{path} holds normalised scores, but this callback has no reference scores to go on with: "
                     "pass dataset= or ref_min_score= and ref_max_score="
                 )
+            if until is None:
+                until = int(saved["timesteps"].max()) if n_rows else 0
             keep = saved["timesteps"] <= until
             self.evaluations_timesteps = saved["timesteps"][keep].tolist()
             self.evaluations_results = saved["results"][keep].tolist()

@@ -260,6 +260,9 @@ def test_seeded_evaluations_and_a_continued_run(datasets, tmp_path):
     for key in expected.files:
         np.testing.assert_array_equal(expected[key], found[key])
     assert continued.best_mean_reward == left_alone.best_mean_reward
+    every_row = seeded("c")  # by default up to the last evaluation, the step of the last_model.zip saved there
+    every_row.load_evaluations(str(tmp_path / "a" / "evaluations.npz"))
+    assert every_row.evaluations_timesteps == [2, 4, 6] and every_row._continued_from == 6
     assert continued.last_normalized_score == left_alone.last_normalized_score
     # unseeded, the env's streams go on: the same policy scores otherwise at its next evaluation
     kwargs = dict(n_eval_episodes=2, eval_freq=1, log_path=str(tmp_path / "c"), verbose=0)
