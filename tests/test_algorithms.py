@@ -501,6 +501,15 @@ def test_the_policy_class_is_checked(algo, hopper_dataset):
     assert type(algo(subclass, dataset=hopper_dataset, **ALGOS[algo]).policy) is subclass
 
 
+def test_load_passes_sb3s_own_arguments_on(hopper_dataset, tmp_path, capsys):
+    make(SACN, hopper_dataset).save(tmp_path / "model")
+    SACN.load(tmp_path / "model", print_system_info=True, force_reset=False)
+    assert "== CURRENT SYSTEM INFO ==" in capsys.readouterr().out
+    for name in ("print_system_info", "force_reset"):
+        with pytest.raises(ValueError, match=f"{name}='yes' must be True or False"):
+            SACN.load(tmp_path / "model", **{name: "yes"})
+
+
 def test_load_judges_the_changes_not_the_saved_model(hopper_dataset, tmp_path):
     authors = dict(policy_kwargs=dict(net_arch=[32, 32], dasp_model="authors"), dasp_pretrain_steps=0)
     make(DASP, hopper_dataset, **authors).save(tmp_path / "authors")  # finetuned from the first step

@@ -401,6 +401,8 @@ class OfflineSAC(SAC):
         """
         check_device(device)
         check_bool("download", download)
+        check_bool("print_system_info", print_system_info)
+        check_bool("force_reset", force_reset)
         saved = cls._check_zip(path)
         for name in BUILT_SETTINGS:
             if saved is not None and name in kwargs and name in saved and kwargs[name] != saved[name]:
