@@ -1,19 +1,36 @@
-"""Plain helpers shared by the tests: tiny Minari datasets rolled out with Minari's own DataCollector, and the
-behaviour policy of the point-mass data (the fixtures built on them are in ``conftest.py``)."""
+"""Plain helpers shared by the tests: tiny Minari datasets rolled out with Minari's own DataCollector, the
+behaviour policy of the point-mass data (the fixtures built on them are in ``conftest.py``), tiny model settings
+and models."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import minari
 import numpy as np
+import torch as th
+from stable_baselines3 import SAC
 
 import tests.toy_envs  # noqa: F401  (registers the toy environments)
 from sb3_dasp.datasets import D4RL_REF_SCORES
 
 #: D4RL's Hopper reference scores, as dataset metadata (``ref_min_score`` / ``ref_max_score``).
 HOPPER_REFS = dict(zip(("ref_min_score", "ref_max_score"), D4RL_REF_SCORES["Hopper"], strict=True))
+#: Tiny settings of the lineage's models: two critics, hidden [32, 32], small minibatches, seeded.
+SMALL: dict[str, Any] = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+
+
+def flat_params(module: th.nn.Module) -> th.Tensor:
+    """Every parameter of ``module`` in one flat (detached) vector, to compare two models' parameters."""
+    return th.cat([p.detach().flatten() for p in module.parameters()])
+
+
+def tiny_sac(max_episode_steps: int = 5) -> SAC:
+    """A tiny, seeded SB3 SAC on Pendulum-v1 with short episodes (for the callbacks an SB3 model drives)."""
+    env = gym.make("Pendulum-v1", max_episode_steps=max_episode_steps)
+    return SAC("MlpPolicy", env, learning_starts=0, batch_size=4, policy_kwargs={"net_arch": [8]}, seed=0)
 
 
 def collect(

@@ -23,14 +23,13 @@ from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_dasp import DASP, EDAC, RORL, SACN
+from sb3_dasp.common import precision as precision_module
 from sb3_dasp.common.buffers import OfflineReplayBuffer
 from sb3_dasp.common.offline_sac import NonFiniteTrainingError, OfflineSAC
 from sb3_dasp.common.policies import NormalizedFlattenExtractor, OfflineActor, OfflineSACPolicy
-from sb3_dasp.common.precision import resolve_precision
-from tests.helpers import HOPPER_REFS, collect
+from tests.helpers import HOPPER_REFS, SMALL, collect, flat_params
 
 #: Tiny settings of each algorithm (two perturbations per state for the RORL terms).
-SMALL: dict[str, Any] = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 ALGOS: dict[type[OfflineSAC], dict[str, Any]] = {
     SACN: SMALL,
     EDAC: SMALL,
@@ -50,10 +49,6 @@ class StepCounter(gym.Wrapper):
     def step(self, action):
         self.n_steps += 1
         return super().step(action)
-
-
-def flat_params(module: th.nn.Module) -> th.Tensor:
-    return th.cat([p.detach().flatten() for p in module.parameters()])
 
 
 def make(algo: type[OfflineSAC], dataset: Any, **kwargs: Any) -> OfflineSAC:
@@ -128,7 +123,7 @@ def test_learn_is_offline_and_changes_the_policy(algo, hopper_dataset):
 @algos
 def test_env_is_recovered_from_the_dataset(algo, hopper_dataset):
     model = make(algo, "test/hopper/random-v0")
-    assert model.get_env() is not None
+    assert model.get_env().get_attr("spec")[0].id == "Hopper-v5"  # recovered from the dataset
     assert model.observation_space.shape == hopper_dataset.observation_space.shape
 
 
@@ -221,7 +216,7 @@ def test_callbacks_that_need_rollouts_are_refused_before_the_first_step(hopper_d
 
 
 @algos
-def test_callbacks_logger_schedule_and_progress_bar(algo, hopper_dataset, tmp_path):
+def test_callbacks_logger_and_schedule_with_a_progress_bar(algo, hopper_dataset, tmp_path):
     model = make(algo, hopper_dataset, learning_rate=LinearSchedule(1e-3, 1e-4, 1.0))
     model.set_logger(configure(str(tmp_path / "log"), ["csv", "tensorboard"]))
     eval_cb = EvalCallback(gym.make("Hopper-v5"), eval_freq=10, n_eval_episodes=1, log_path=str(tmp_path / "eval"))
@@ -309,14 +304,21 @@ def test_save_passes_exclude_and_include_on_to_sb3(hopper_dataset, tmp_path):
 
 @algos
 def test_saved_arguments_are_restored(algo, hopper_dataset, tmp_path):
-    own = {EDAC: {"eta": 0.5}, RORL: {"q_ood_reg": 0.25}, DASP: {"dasp_alpha": 3.0, "q_ood_reg": 0.25}}.get(algo, {})
-    model = make(algo, hopper_dataset, **own)
+    own = {
+        SACN: {"gamma": 0.9, "tau": 0.01},
+        EDAC: {"eta": 0.5},
+        RORL: {"q_ood_reg": 0.25},
+        DASP: {"dasp_alpha": 3.0, "q_ood_reg": 0.25},
+    }
+    settings = {"gamma": 0.9, **own[algo]}  # not the defaults: a loaded default would pass unsaved
+    model = make(algo, hopper_dataset, **settings)
     model.save(tmp_path / "model")
     loaded = algo.load(tmp_path / "model")
-    for name, value in own.items():
+    for name, value in settings.items():
         assert getattr(loaded, name) == value
-    data = json.loads(zipfile.ZipFile(tmp_path / "model.zip").read("data"))
-    assert all(name in data for name in own)
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert all(name in data for name in settings)
 
 
 @algos
@@ -351,9 +353,10 @@ def test_a_trained_model_keeps_its_normalisation_statistics_on_another_dataset(h
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16", "auto"])
 @pytest.mark.parametrize("algo", [EDAC, DASP], ids=lambda algo: algo.__name__)
-def test_precisions_train(algo, hopper_dataset, precision):
+def test_precisions_train(algo, hopper_dataset, precision, monkeypatch):
+    monkeypatch.setattr(precision_module, "cpu_has_amx", lambda: False)  # "auto" on a CPU without AMX: fp32
     model = make(algo, hopper_dataset, precision=precision)
-    assert model.resolved_precision == resolve_precision(precision, model.device)
+    assert model.resolved_precision == {"fp32": "fp32", "bf16": "bf16", "auto": "fp32"}[precision]
     model.learn(10)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
     assert all(p.dtype == th.float32 for p in model.policy.parameters())

@@ -24,6 +24,7 @@ from sb3_dasp.dasp.authors_model import AuthorsDASPModel
 from sb3_dasp.dasp.dasp import DASP_ALPHAS
 from sb3_dasp.dasp.density import DASPModel
 from sb3_dasp.presets import preset
+from tests.helpers import flat_params
 
 TOL = dict(rtol=1e-5, atol=1e-6)
 OBS_DIM, ACTION_DIM, BATCH = 5, 2, 32
@@ -45,7 +46,7 @@ def tiny(**kwargs) -> dict:
 
 
 def dasp_params(model: DASP) -> th.Tensor:
-    return th.cat([p.detach().flatten() for p in model.policy.dasp_model.parameters()])
+    return flat_params(model.policy.dasp_model)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -415,7 +416,12 @@ def test_alpha_and_lambda_zero_leave_the_model_untrained(point_dataset):
 
 
 def test_save_load_round_trip(point_dataset, tmp_path):
-    model = DASP("MlpPolicy", dataset=point_dataset, **tiny(dasp_pretrain_steps=5))
+    policy_kwargs = {**TINY["policy_kwargs"], "dasp_beta": 0.5}  # settings other than the defaults travel
+    model = DASP(
+        "MlpPolicy",
+        dataset=point_dataset,
+        **tiny(dasp_pretrain_steps=5, policy_kwargs=policy_kwargs),
+    )
     model.learn(10)
     model.save(tmp_path / "model")
     loaded = DASP.load(tmp_path / "model", dataset=point_dataset)
@@ -425,8 +431,8 @@ def test_save_load_round_trip(point_dataset, tmp_path):
     assert state.keys() == loaded_state.keys()
     for name, tensor in state.items():
         assert th.equal(tensor, loaded_state[name]), name
-    assert loaded.policy.dasp_model.beta == model.policy.dasp_model.beta
-    assert loaded.pretrain_steps == 5 and loaded.finetune
+    assert loaded.policy.dasp_model.beta == 0.5
+    assert loaded.pretrain_steps == 5 and loaded.dasp_finetune is None and loaded.finetune  # the model's default
     assert "pretrained" in loaded_state and loaded.policy.dasp_model.is_trained  # not pretrained again
     # identical predictions: the policy's actions, the forward model and R
     data = model.replay_buffer.sample(64)
@@ -444,9 +450,11 @@ def test_save_load_round_trip(point_dataset, tmp_path):
         th.manual_seed(7)
         assert th.equal(r, loaded.policy.dasp_model.density_loss(data.observations, data.actions))
     # the optimizer's state travels too, and training goes on jointly without pretraining again
-    assert model.policy.dasp_model.optimizer.state_dict()["state"].keys() == (
-        loaded.policy.dasp_model.optimizer.state_dict()["state"].keys()
-    )
+    saved_state = model.policy.dasp_model.optimizer.state_dict()["state"]
+    loaded_state = loaded.policy.dasp_model.optimizer.state_dict()["state"]
+    assert saved_state.keys() == loaded_state.keys()
+    for index, state in saved_state.items():
+        assert all(th.equal(value, loaded_state[index][key]) for key, value in state.items())
     loaded.learn(5, reset_num_timesteps=False)
     assert loaded.policy.dasp_model.n_updates.item() == 20
 

@@ -46,8 +46,6 @@ def test_buffer_reads_the_hdf5_file_as_minari_does(hopper_dataset, monkeypatch):
 
 def test_buffer_reads_arrow_datasets_through_minari(hopper_dataset):
     pytest.importorskip("pyarrow")  # Minari's Arrow format (the minari[arrow] extra)
-    from minari.data_collector import EpisodeBuffer
-
     episodes = [
         EpisodeBuffer(
             id=int(episode.id),

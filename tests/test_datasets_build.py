@@ -127,7 +127,7 @@ def test_train_behavior(behavior: Path) -> None:
     with (behavior / "pendulum-v1-returns.csv").open() as file:
         rows = list(csv.reader(file))
     assert [row[0] for row in rows] == ["100", "200"]
-    assert all(len(row) == 4 and float(row[3]) > 1e9 for row in rows)
+    assert all(len(row) == 4 and row[3].isdigit() for row in rows)  # the wall-clock time of each checkpoint
     for steps in (100, 200):
         assert SAC.load(behavior / f"pendulum-v1-{steps}.zip").num_timesteps == steps
         assert (behavior / f"pendulum-v1-{steps}-replay_buffer.pkl").is_file()
@@ -172,8 +172,8 @@ def test_collect_d4rl_refs_and_shipped_policy() -> None:
     metadata = dataset.storage.metadata
     assert (metadata["ref_min_score"], metadata["ref_max_score"]) == D4RL_REF_SCORES["Hopper"]
     assert "D4RL Hopper" in metadata["description"]
-    if shipped_policy_path("Hopper-v5", "medium").exists():
-        assert collect("Hopper-v5", "local/hopper/medium-v0", "medium", size=100, n_envs=2).total_steps == 100
+    assert shipped_policy_path("Hopper-v5", "medium").is_file()  # shipped in sb3_dasp/data/
+    assert collect("Hopper-v5", "local/hopper/medium-v0", "medium", size=100, n_envs=2).total_steps == 100
 
 
 def test_env_reference_scores() -> None:

@@ -7,11 +7,12 @@ import csv
 import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import set_random_seed
 
 from sb3_dasp import DASP, DASPModel
 from sb3_dasp.common.torch_utils import frozen, kl_diag_normal
 from sb3_dasp.dasp.density import GaussianHead, kl_standard_normal
-from tests.helpers import collect, point_mass_policy
+from tests.helpers import collect, flat_params, point_mass_policy
 
 TINY = dict(
     n_critics=2,
@@ -23,12 +24,19 @@ TINY = dict(
 
 
 def dasp_params(model: DASP) -> th.Tensor:
-    return th.cat([p.detach().flatten() for p in model.policy.dasp_model.parameters()])
+    return flat_params(model.policy.dasp_model)
 
 
 def tiny(**policy_kwargs) -> dict:
     """TINY with more policy keyword arguments."""
     return {**TINY, "policy_kwargs": {**TINY["policy_kwargs"], **policy_kwargs}}
+
+
+@pytest.fixture(autouse=True)
+def _seeded() -> None:
+    """Each test draws from the same streams whatever ran before it (the replay buffer samples with NumPy's global
+    stream, the models' draws with torch's)."""
+    set_random_seed(0)
 
 
 @pytest.fixture(scope="module", params=["latent", "residual"])
@@ -80,7 +88,7 @@ def test_loss_terms_are_finite_and_kls_nonnegative():
     th.manual_seed(0)
     model = DASPModel(4, 2, hidden_dim=16)
     terms = model.loss_terms(th.randn(8, 4), th.rand(8, 2) * 2 - 1, th.randn(8, 4))
-    assert all(term.shape == (8,) for term in terms)
+    assert all(term.shape == (8,) and th.isfinite(term).all() for term in terms)
     assert (terms.kl_prior >= 0).all() and (terms.kl_match >= 0).all()
     th.testing.assert_close(model.loss(th.zeros(3, 4), th.zeros(3, 2), th.zeros(3, 4)).shape, th.Size([]))
 

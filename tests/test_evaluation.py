@@ -14,6 +14,7 @@ import sb3_dasp.evaluation as evaluation
 from sb3_dasp import SACN
 from sb3_dasp.datasets import DatasetNotFoundError
 from sb3_dasp.evaluation import NormalizedEvalCallback, evaluate_normalized, normalized_score, reference_scores
+from tests.helpers import tiny_sac
 
 REF_MIN, REF_MAX = -1500.0, -100.0
 EPISODE_STEPS = 5
@@ -122,7 +123,7 @@ def test_evaluate_normalized(datasets):
     np.testing.assert_allclose(result["std_normalized_score"], 100 * result["std_return"] / (REF_MAX - REF_MIN))
 
 
-def test_evaluate_normalized_passes_deterministic_on(monkeypatch):
+def test_evaluate_normalized_passes_deterministic_on():
     seen = []
 
     class FlagModel(ConstantModel):
@@ -146,10 +147,6 @@ def test_evaluate_normalized_without_references_and_warn():
         result = evaluate_normalized(ConstantModel(), pendulum(), **refs, warn=False)
     assert result["normalized_scores"].shape == (10,)
     np.testing.assert_allclose(result["normalized_scores"], normalized_score(result["returns"], None, REF_MIN, REF_MAX))
-
-
-def tiny_sac() -> SAC:
-    return SAC("MlpPolicy", pendulum(), learning_starts=0, batch_size=4, policy_kwargs={"net_arch": [8]}, seed=0)
 
 
 def test_callback_saves_last_and_best_and_logs_normalized_score(datasets, tmp_path):

@@ -34,7 +34,7 @@ from sb3_dasp.export import (
     main,
     metadata_path,
 )
-from tests.helpers import collect
+from tests.helpers import SMALL, collect
 
 #: Tiny settings of each algorithm: two critics, hidden [32, 32], small minibatches, few perturbations.
 ALGORITHMS: dict[str, tuple[type[OfflineSAC], dict]] = {
@@ -43,7 +43,6 @@ ALGORITHMS: dict[str, tuple[type[OfflineSAC], dict]] = {
     "RORL": (RORL, {"num_samples": 4}),
     "DASP": (DASP, {"num_samples": 4, "dasp_pretrain_steps": 10}),
 }
-SMALL = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 #: Tolerance of the exported actions against ``predict`` (float32 both; ONNX Runtime sums matmuls in its own order).
 ATOL = 1e-5
 #: Scale of the observations drawn from the space: Hopper's space is unbounded, so a draw is standard normal, and

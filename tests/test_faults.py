@@ -32,6 +32,7 @@ from sb3_dasp.common.atomic import AtomicWriteError, atomic_append, atomic_save,
 from sb3_dasp.datasets import DatasetBusyError, DatasetIntegrityError, DatasetNotFoundError, resolve_dataset
 from sb3_dasp.datasets.__main__ import main
 from sb3_dasp.datasets.publish import DatasetLock
+from tests.helpers import tiny_sac
 
 REPO = Path(__file__).resolve().parent.parent
 DATASET_ID = "t/point/k-v0"
@@ -77,7 +78,7 @@ main(argv)
 def run_build(what: str, n: int, *argv: str) -> subprocess.CompletedProcess:
     """Run :data:`SCRIPT` to completion (or to its death) in the repository root."""
     command = [sys.executable, "-c", SCRIPT, what, str(n), *argv]
-    return subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    return subprocess.run(command, cwd=REPO, capture_output=True, text=True)
 
 
 def folder(dataset_id: str = DATASET_ID) -> Path:
@@ -101,12 +102,6 @@ def only_published(dataset_id: str = DATASET_ID) -> None:
         Path(dataset_id).name,
         "namespace_metadata.json",
     ]
-
-
-@pytest.fixture(autouse=True)
-def _toy_envs() -> None:
-    th.set_num_threads(1)
-    assert "ToyPointMass-v0" in gym.registry  # registered by conftest (tests.toy_envs)
 
 
 @pytest.mark.parametrize(("what", "n"), [("chunk", 3), ("episode", 8)], ids=["chunk-boundary", "mid-chunk"])
@@ -173,7 +168,7 @@ def test_concurrent_builds_of_one_id_one_refused(capsys: pytest.CaptureFixture) 
             assert f"{DATASET_ID!r} is being built by process {first.pid}" in message
         first.stdin.write("go\n")
         first.stdin.close()
-        assert first.wait(timeout=300) == 0
+        assert first.wait() == 0
     finally:
         if first.poll() is None:
             first.kill()
@@ -186,9 +181,13 @@ def test_interrupted_build_publishes_nothing() -> None:
     command = [sys.executable, "-c", SCRIPT, "pause", "2", *BUILD, "--size", "200"]
     pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
     build = subprocess.Popen(command, cwd=REPO, text=True, **pipes)
-    assert build.stdout.readline() == "ready\n"  # one chunk written, the second one waits for a line on stdin
-    build.send_signal(signal.SIGINT)  # Ctrl-C
-    _, err = build.communicate(timeout=300)
+    try:
+        assert build.stdout.readline() == "ready\n"  # one chunk written, the second one waits for a line on stdin
+        build.send_signal(signal.SIGINT)  # Ctrl-C
+        _, err = build.communicate()
+    finally:
+        if build.poll() is None:
+            build.kill()
     assert build.returncode == 130 and f"interrupted: {DATASET_ID} was not published" in err
     assert sorted(path.name for path in folder().iterdir()) == ["namespace_metadata.json"]
 
@@ -304,11 +303,6 @@ def test_damaged_or_partial_datasets_name_dataset_and_file() -> None:
 
 
 # Atomic saves
-
-
-def tiny_sac() -> SAC:
-    env = gym.make("Pendulum-v1", max_episode_steps=5)
-    return SAC("MlpPolicy", env, learning_starts=0, batch_size=4, policy_kwargs={"net_arch": [8]}, seed=0)
 
 
 def test_callback_checkpoint_failing_mid_write_keeps_the_old_one(

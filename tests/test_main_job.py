@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -15,7 +16,9 @@ TINY = ["--steps", "30", "--pretrain-steps", "20", "--collect", "1000", "--episo
 
 
 def run_main_job(out: Path, datasets: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MINARI_DATASETS_PATH": str(datasets)}
+    # the remote unreachable, as on this project's machines: the job then builds its data (with a network it would
+    # download the real dataset instead)
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(datasets), "HF_ENDPOINT": "https://127.0.0.1:1"}
     return subprocess.run(
         [sys.executable, str(MAIN_JOB), *TINY, *args, "--out", str(out)], env=env, capture_output=True, text=True
     )
@@ -31,7 +34,7 @@ def test_main_job_builds_its_data_offline_and_repeats_its_numbers(tmp_path):
         assert (tmp_path / f"{run}.zip").exists() and summary["model"] == f"{tmp_path / run}.zip"
         summaries.append({k: v for k, v in summary.items() if k not in ("minutes", "model")})
     assert summaries[0] == summaries[1]  # same seed: same data, same training, same seeded evaluation
-    assert summaries[0]["gradient_steps"] == 30 and summaries[0]["normalized_score"] is not None
+    assert summaries[0]["gradient_steps"] == 30 and math.isfinite(summaries[0]["normalized_score"])
     # the package's default DASP model at its weight
     assert "dasp_alpha=1, dasp_forward_model='residual'" in summaries[0]["settings"]
 

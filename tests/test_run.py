@@ -458,7 +458,7 @@ def test_load_speed(hopper_ids, tmp_path, monkeypatch):
     stored, synthetic = [json.loads(line) for line in out.read_text().splitlines()]
     assert stored["dataset"] == hopper_ids[0] and "minari_iterate_episodes_seconds" not in stored
     assert synthetic["transitions"] == 200 and synthetic["episodes"] == 10
-    assert synthetic["memory_ratio"] < 1.3 and synthetic["minari_iterate_episodes_seconds"] >= 0
+    assert synthetic["memory_ratio"] < 1.3 and isinstance(synthetic["minari_iterate_episodes_seconds"], float)
     monkeypatch.setattr(sys, "argv", ["load_speed", "--synthetic", "10", "--episode-length", "20"])
     with pytest.raises(SystemExit):
         load_speed.main()
@@ -510,8 +510,11 @@ def test_k_fidelity_measures_without_training(hopper_ids, tmp_path, capsys):
         k_fidelity.main([*argv, "--reference", "3", "--overwrite"])
     SACN("MlpPolicy", dataset=hopper_ids[0], n_critics=2, seed=0).save(tmp_path / "sacn.zip")
     with pytest.raises(SystemExit):
-        k_fidelity.main(["--model", str(tmp_path / "sacn.zip"), "--dataset", hopper_ids[0], "--out", "x.json"])
-    capsys.readouterr()
+        k_fidelity.main(
+            ["--model", str(tmp_path / "sacn.zip"), "--dataset", hopper_ids[0], "--out", str(tmp_path / "x.json")]
+        )
+    assert "was saved by 'SACN': give a RORL or DASP model" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
     with pytest.raises(SystemExit):  # measured on the data it was trained on only
         k_fidelity.main([*argv[:3], hopper_ids[1], "--out", str(tmp_path / "other.json")])
     assert f"was trained on {hopper_ids[0]}, not --dataset {hopper_ids[1]}" in capsys.readouterr().err

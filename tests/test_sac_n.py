@@ -16,9 +16,7 @@ from sb3_dasp.common import precision
 from sb3_dasp.common.ensemble import EnsembleLinear
 from sb3_dasp.common.precision import resolve_precision
 from sb3_dasp.datasets import DatasetNotFoundError
-from tests.helpers import collect
-
-SMALL = dict(n_critics=2, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+from tests.helpers import SMALL, collect
 
 
 def test_critic_ensemble_is_one_batched_module(hopper_dataset):
@@ -141,7 +139,7 @@ def test_unknown_local_dataset():
         SACN("MlpPolicy", dataset="nope/none/nothing-v0", download=False)
 
 
-def test_unreachable_remote_fails_fast(monkeypatch):
+def test_unreachable_remote_fails_with_a_clear_error(monkeypatch):
     monkeypatch.setenv("HF_ENDPOINT", "https://127.0.0.1:1")
     with pytest.raises(DatasetNotFoundError, match="cannot be reached.*minari download"):
         SACN("MlpPolicy", dataset="mujoco/hopper/medium-v0")

@@ -37,7 +37,6 @@ CONFIGS = {
 }
 #: Keys the zoo consumes itself; every other key of a configuration goes to the algorithm's constructor.
 ZOO_KEYS = {"n_timesteps", "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback"}
-REFS = HOPPER_REFS
 STEPS = 100
 #: Tiny settings for every algorithm (the RORL presets' K and ensemble made small).
 TINY = ["batch_size:32", "n_critics:2", "policy_kwargs:dict(net_arch=[32,32])"]
@@ -76,7 +75,7 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A folder with two tiny random Hopper-v5 datasets, with and without reference scores."""
     path = tmp_path_factory.mktemp("zoo")
     with datasets_in(path):
-        collect("Hopper-v5", "test/hopper/refs-v0", n_steps=300, **REFS)
+        collect("Hopper-v5", "test/hopper/refs-v0", n_steps=300, **HOPPER_REFS)
         collect("Hopper-v5", "test/hopper/norefs-v0", n_steps=300)
     return path
 
@@ -120,7 +119,9 @@ def test_train(trained: tuple[str, Path]) -> None:
     evaluations = np.load(run / "evaluations.npz")
     assert list(evaluations["timesteps"]) == [STEPS // 2, STEPS]  # eval_freq counts gradient steps
     normalized = (
-        100 * (evaluations["results"] - REFS["ref_min_score"]) / (REFS["ref_max_score"] - REFS["ref_min_score"])
+        100
+        * (evaluations["results"] - HOPPER_REFS["ref_min_score"])
+        / (HOPPER_REFS["ref_max_score"] - HOPPER_REFS["ref_min_score"])
     )
     np.testing.assert_allclose(evaluations["normalized_results"], normalized)
     model = ALGORITHMS[algo].load(run / "Hopper-v5.zip")
@@ -237,7 +238,8 @@ def test_samplers_leave_out_what_has_no_effect_in_the_configuration(tmp_path: Pa
     with datasets_in(tmp_path):  # the samples build the authors' model, which a numeric tau would not
         dataset = collect("Hopper-v5", "test/hopper/sampled-v0", n_steps=100)
         kwargs = {**halfcheetah, **params, "policy_kwargs": {"dasp_model": "authors", "dasp_hidden_dim": 8}}
-        ALGORITHMS["dasp"]("MlpPolicy", dataset=dataset, batch_size=16, **kwargs)
+        sampled = ALGORITHMS["dasp"]("MlpPolicy", dataset=dataset, batch_size=16, **kwargs)
+        assert sampled.policy.dasp_model_kind == "authors"
     experiment = manager(tmp_path)  # the manager samples every trial around its configuration
     experiment._hyperparams = halfcheetah
 
