@@ -101,11 +101,7 @@ class OOSWrapper(gym.Wrapper):
         check_number("start_step", start_step, 1, integer=True)
         check_number("push_steps", push_steps, 1, integer=True)
         time_limit = _time_limit(env)
-        if time_limit is not None and start_step >= time_limit:
-            raise ValueError(
-                f"start_step={start_step} is not below the episode limit of {time_limit} steps of the TimeLimit this "
-                f"wraps: no episode would be perturbed; pass a start_step below {time_limit}"
-            )
+        _check_start_before_limit(start_step, time_limit, "the episode limit", "of the TimeLimit this wraps")
         self.level = level
         self.mode = mode
         self.start_step = start_step
@@ -187,6 +183,21 @@ class OOSWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def _check_start_before_limit(start_step: int, limit: int | None, limit_name: str, where: str = "") -> None:
+    """Refuse a start step at or past an episode limit: no episode would be perturbed.
+
+    :param start_step: the perturbation's start step
+    :param limit: the episode limit (None: no limit, nothing to refuse)
+    :param limit_name: how the message names the limit
+    :param where: where the limit comes from, after its steps in the message
+    """
+    if limit is not None and start_step >= limit:
+        raise ValueError(
+            f"start_step={start_step} is not below {limit_name} of {limit} steps{' ' + where if where else ''}: no "
+            f"episode would be perturbed; pass a start_step below {limit} (the protocol's is {DEFAULT_START_STEP})"
+        )
+
+
 def _time_limit(env: gym.Env) -> int | None:
     """The episode limit of the first ``TimeLimit`` among the wrappers of ``env`` (None without one)."""
     while isinstance(env, gym.Wrapper):
@@ -218,11 +229,7 @@ def make_oos_env(
     """
     check_number("start_step", start_step, 1, integer=True)  # before it is compared with the episode limit
     max_episode_steps = gym.spec(env_id).max_episode_steps
-    if max_episode_steps is not None and start_step >= max_episode_steps:
-        raise ValueError(
-            f"start_step={start_step} is not below {env_id}'s episode limit of {max_episode_steps} steps: no episode "
-            f"would be perturbed; pass a start_step below {max_episode_steps} (the protocol's is {DEFAULT_START_STEP})"
-        )
+    _check_start_before_limit(start_step, max_episode_steps, f"{env_id}'s episode limit")
     env = OOSWrapper(gym.make(env_id, max_episode_steps=-1), level, mode, start_step, push_steps, push_direction)
     return TimeLimit(env, max_episode_steps) if max_episode_steps is not None else env
 

@@ -166,14 +166,14 @@ class DASP(RORL):
         """Refuse DASP terms that would score with a model that is not trained and never will be: neither pretrained
         nor finetuned (a loaded model whose DASP model was trained before may do without both)."""
         model = self.policy.dasp_model
-        if self.uses_dasp and not model.is_trained and self.pretrain_steps == 0 and not self.finetune:
+        untrained = self.uses_dasp and not model.is_trained and self.pretrain_steps == 0
+        if untrained and not self.finetune:
             raise ValueError(
                 f"dasp_pretrain_steps=0 with dasp_finetune={self.dasp_finetune!r}: the {self.policy.dasp_model_kind} "
                 "DASP model would never be trained, and its terms would score with random weights; pretrain it "
                 "(dasp_pretrain_steps > 0), finetune it (dasp_finetune=True), or turn the terms off (dasp_alpha=0, "
                 "dasp_critic_lambda=0)"
             )
-        untrained = self.uses_dasp and not model.is_trained and self.pretrain_steps == 0
         if untrained and model.clipped and self.dasp_tau == "auto":
             raise ValueError(
                 f"dasp_pretrain_steps=0 with dasp_tau='auto': tau is the median density loss of the pretrained "
