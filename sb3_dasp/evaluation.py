@@ -260,14 +260,22 @@ class NormalizedEvalCallback(EvalCallback):
             files += [os.path.join(self.best_model_save_path, name) for name in ("best_model.zip", "last_model.zip")]
         return [file for file in files if os.path.exists(file)]
 
-    def _init_callback(self) -> None:
+    def check_start(self, start: int) -> None:
+        """Check that a run starting at gradient step ``start`` can write this callback's files: an offline
+        model's ``learn()`` calls it before it resets its step count, so that a refused call leaves the model as it
+        was.
+
+        :param start: the model's step when the run starts (0 unless it continues with
+            ``reset_num_timesteps=False``)
+        :raises FileExistsError: when the folders hold an earlier run's files this callback would write over
+        :raises ValueError: when the run would repeat the steps of evaluations this callback goes on from
+        """
         earlier = [] if self.overwrite or self._continues else self._earlier_files()
         if earlier:
             raise FileExistsError(
                 f"{', '.join(earlier)} hold an earlier run's evaluations or models: give this run other folders, "
                 "pass overwrite=True to replace them, or call load_evaluations() to continue that run"
             )
-        start = self.model.num_timesteps
         kept = max(self.evaluations_timesteps, default=0)
         if start < max(kept, self._continued_from):
             raise ValueError(
@@ -275,6 +283,10 @@ class NormalizedEvalCallback(EvalCallback):
                 f"{max(kept, self._continued_from)}): its evaluations would repeat their steps. Continue the model "
                 "those evaluations are of with learn(..., reset_num_timesteps=False), or give this run a new callback"
             )
+
+    def _init_callback(self) -> None:
+        start = self.model.num_timesteps
+        self.check_start(start)  # again, for models of other classes, whose learn() does not call it first
         super()._init_callback()
         if isinstance(self.model, OfflineSAC):  # one call per gradient step: evaluate at the multiples of eval_freq
             self.n_calls = start

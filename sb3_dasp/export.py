@@ -11,8 +11,8 @@ uses it), flattening, the actor's MLP and mean head, tanh squashing and the resc
 It holds nothing else of the model (no critics, no DASP model, no dataset) and always computes in float32.
 
 Its input is a batch of float32 observations ``(B, *obs_shape)``, ``obs_shape`` the model's observation space's
-(for channel-last images, which SB3 transposes for the networks, channel-first: transpose them as
-``VecTransposeImage`` does), its output the actions ``(B, *action_shape)``. The
+(images channel-first, as the datasets the models train on hold them), its output the actions
+``(B, *action_shape)``. The
 TorchScript module also takes a single observation ``obs_shape`` and returns one action ``action_shape``; the ONNX
 graph, whose input rank ONNX fixes, takes it as a batch of one (``obs[None]``). The metadata (spaces, normalisation,
 algorithm, versions) is stored inside the file (ONNX ``metadata_props``, one JSON value per key; TorchScript extra

@@ -10,7 +10,7 @@ Names are ``"<env>-<level>"`` (``"hopper-medium-replay"``) and ``"<env>-medium-o
 
     from sb3_dasp.presets import default_dataset, preset
 
-    kwargs = preset("hopper-medium", "dasp")  # every constructor argument, explicit (see dasp_alpha below)
+    kwargs = preset("hopper-medium", "dasp")  # every per-dataset setting, explicit (see dasp_alpha below)
     dataset = default_dataset("hopper-medium")  # "mujoco/hopper/medium-v0"
 
 The paper's alpha and sigma (:data:`PAPER_ALPHA`, :data:`PAPER_SIGMA`, :data:`PAPER_OOS_ALPHA`,

@@ -346,6 +346,32 @@ def test_normalized_observations_of_any_shape(env_id, scale):
     assert model.predict(observations[:2])[0].shape == (2, 1)
 
 
+def test_perturbing_algorithms_refuse_observations_of_more_than_one_dimension():
+    """RORL's terms perturb state vectors and DASP's model predicts them: other shapes are refused when the model is
+    made, naming the fix; RORL with those terms off is SACN and takes them."""
+    dataset = collect("ToyChainGrid-v0", "test/toychaingrid-v0/random-v0", n_steps=60)
+    with pytest.raises(ValueError, match=r"RORL's terms policy_smooth_reg, q_smooth_reg, q_ood_reg perturb .*\(2, 3\)"):
+        make(RORL, dataset)
+    with pytest.raises(ValueError, match=r"DASP's model predicts the next state vector, .* shape \(2, 3\)"):
+        make(DASP, dataset, dasp_alpha=0.0, dasp_critic_lambda=0.0)
+    off = dict(policy_smooth_reg=0.0, q_smooth_reg=0.0, q_ood_reg=0.0)
+    make(RORL, dataset, **off).learn(2)
+
+
+def test_channel_last_images_are_refused_with_the_fix():
+    dataset = collect("ToyChainImageHWC-v0", "test/toychainimagehwc-v0/random-v0", n_steps=60)
+    with pytest.raises(ValueError, match=r"channel-last images .* collect the images channel-first"):
+        make(SACN, dataset)
+
+
+@algos
+def test_networks_without_hidden_layers_train(algo, hopper_dataset):
+    """net_arch=[] (linear actor and critics), which SB3's SAC takes."""
+    model = make(algo, hopper_dataset, policy_kwargs=dict(net_arch=[]))
+    model.learn(3)
+    assert model.critic(th.zeros(4, 11), th.zeros(4, 3)).shape == (2, 4)
+
+
 def test_a_trained_model_keeps_its_normalisation_statistics_on_another_dataset(hopper_dataset):
     """A model that has not trained takes a new dataset's statistics; a trained one keeps those its networks learned
     with, also after a learn() that counted from zero again (learn(0) resets num_timesteps)."""
@@ -405,7 +431,7 @@ BAD_COMMON = [
     (dict(learning_rate=float("nan")), "learning_rate=nan"),
     (dict(target_update_interval=0), "target_update_interval=0"),
     (dict(n_critics=0), "n_critics=0"),
-    (dict(n_critics=3, policy_kwargs=dict(n_critics=4)), "n_critics=3 disagrees"),
+    (dict(n_critics=3, policy_kwargs=dict(n_critics=4)), "pass n_critics=4 to the constructor"),
     (dict(precision="fp8"), "precision='fp8'"),
     (dict(normalize_observations="false"), "normalize_observations='false' must be True or False"),
     (dict(seed=-1), "seed=-1 must be an integer in [0, 4294967295]"),

@@ -198,9 +198,10 @@ def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_data
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.pretrain_dasp(7, log_interval=3)
     assert model.policy.dasp_model.n_updates.item() == 7 and model.policy.dasp_model.is_trained
+    model.pretrain_dasp(4, log_interval=3)  # goes on counting the model's steps: logged at them
     with open(tmp_path / "progress.csv") as progress:
         steps = [int(row["dasp/pretrain_steps"]) for row in csv.DictReader(progress)]
-    assert steps == [3, 6, 7]  # every log_interval steps and the last
+    assert steps == [3, 6, 7, 9, 11]  # every log_interval steps of the model's and the last of each call
     quiet = DASP("MlpPolicy", dataset=point_dataset, dasp_pretrain_steps=4, **TINY)
     quiet.set_logger(configure(str(tmp_path / "quiet"), ["csv"]))
     quiet.learn(2, log_interval=None)  # learn's log interval reaches the pretraining: no dumps at all
@@ -209,7 +210,7 @@ def test_pretrain_dasp_takes_the_given_steps_and_logs_at_its_interval(point_data
         model.pretrain_dasp(-1)
     with pytest.raises(ValueError, match="log_interval=0 must be an integer >= 1"):
         model.pretrain_dasp(5, log_interval=0)
-    assert model.policy.dasp_model.n_updates.item() == 7
+    assert model.policy.dasp_model.n_updates.item() == 11  # the refused calls took no step
 
 
 def test_score_needs_tau():

@@ -392,6 +392,24 @@ def test_a_continued_offline_run_evaluates_at_the_steps_of_the_run_left_alone(ho
     assert np.load(tmp_path / "stopped" / "evaluations.npz")["timesteps"].tolist() == expected
 
 
+def test_a_refused_offline_learn_leaves_the_step_count(hopper_dataset, tmp_path):
+    """The callback's start is checked before learn() resets the count: the retry its message suggests works."""
+    model = SACN("MlpPolicy", dataset=hopper_dataset, n_critics=2, batch_size=16, policy_kwargs=dict(net_arch=[16]))
+    callback = NormalizedEvalCallback(Monitor(gym.make("Hopper-v5")), n_eval_episodes=1, eval_freq=2,
+                                      log_path=str(tmp_path), verbose=0)  # fmt: skip
+    model.learn(4, callback=callback)
+    with pytest.raises(ValueError, match=r"The model starts at step 0, before .* \(up to step 4\)"):
+        model.learn(2, callback=callback)
+    assert (model.num_timesteps, model._n_updates) == (4, 4)
+    other = NormalizedEvalCallback(Monitor(gym.make("Hopper-v5")), n_eval_episodes=1, eval_freq=2,
+                                   log_path=str(tmp_path), verbose=0)  # fmt: skip
+    with pytest.raises(FileExistsError, match="hold an earlier run's evaluations"):
+        model.learn(2, callback=other, reset_num_timesteps=False)
+    assert model.num_timesteps == 4
+    model.learn(2, callback=callback, reset_num_timesteps=False)
+    assert np.load(tmp_path / "evaluations.npz")["timesteps"].tolist() == [2, 4, 6]
+
+
 def test_evaluations_of_another_folder_are_copied_not_written_over_an_earlier_run(tmp_path):
     """load_evaluations of another run's file does not make this callback's folders its own: an earlier run's
     files there are refused as for a new run."""

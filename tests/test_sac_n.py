@@ -168,8 +168,8 @@ def test_load_downloads_only_when_asked(point_dataset, tmp_path, monkeypatch):
 
 def test_discrete_actions_rejected():
     dataset = collect("CartPole-v1", "test/cartpole/random-v0", n_steps=50)
-    with pytest.raises(ValueError, match="Discrete.*continuous Box"):
-        SACN("MlpPolicy", dataset=dataset)
+    with pytest.raises(ValueError, match="Discrete.*the package's algorithms need a continuous Box"):
+        SACN("MlpPolicy", dataset=dataset)  # the message names no other algorithm than the one used
     with pytest.raises(ValueError, match="continuous Box"):
         SACN("MlpPolicy", gym.make("CartPole-v1"))
 

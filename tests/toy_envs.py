@@ -98,6 +98,9 @@ gym.register("ToyChainGrid-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"
 gym.register(
     "ToyChainImage-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"observation_shape": (3, 8, 8), "image": True}
 )
+gym.register(  # channel-last: SB3 transposes such an env's images
+    "ToyChainImageHWC-v0", entry_point="tests.toy_envs:ChainEnv", kwargs={"observation_shape": (8, 8, 3), "image": True}
+)
 gym.register("ToyPointMass-v0", entry_point="tests.toy_envs:PointMassEnv", max_episode_steps=20)
 gym.register(COUNTING_ID, entry_point="tests.toy_envs:CountingEnv", max_episode_steps=10)
 gym.register(

@@ -69,9 +69,12 @@ class EnsembleLinear(nn.Module):
     def forward_fp32(self, x: th.Tensor) -> th.Tensor:
         """The layer in float32, outside any autocast region, whatever the dtype of ``x`` (for output layers).
 
-        :param x: (n_members, batch, in_features)
+        :param x: (n_members, batch, in_features), or (batch, in_features) shared by every member (a network
+            with no hidden layer)
         :return: (n_members, batch, out_features), float32
         """
+        if x.dim() == 2:
+            x = x.expand(self.weight.shape[0], -1, -1)
         with th.autocast(device_type=x.device.type, enabled=False):
             if x.dtype == th.float32:
                 return th.baddbmm(self.bias, x, self.weight)

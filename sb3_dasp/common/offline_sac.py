@@ -153,8 +153,9 @@ class OfflineSAC(SAC):
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("n_critics", n_critics) != n_critics:
             raise ValueError(
-                f"n_critics={n_critics} disagrees with policy_kwargs['n_critics']="
-                f"{policy_kwargs['n_critics']}: pass it once"
+                f"n_critics={n_critics} (the constructor's argument, {DEFAULT_N_CRITICS} unless given) disagrees with "
+                f"policy_kwargs['n_critics']={policy_kwargs['n_critics']}: pass n_critics={policy_kwargs['n_critics']} "
+                "to the constructor, not in policy_kwargs"
             )
         name = type(self).__name__
         if policy_kwargs.get("use_sde"):  # SB3 would set it back to False without a word
@@ -326,7 +327,15 @@ class OfflineSAC(SAC):
         this device."""
         return self._precision
 
+    def _check_observation_space(self, space: spaces.Space) -> None:
+        """Refuse observations this algorithm's terms cannot take, before anything is built (the base takes any Box
+        observations :func:`~sb3_dasp.datasets.loading.check_spaces` allows).
+
+        :param space: the model's observation space
+        """
+
     def _setup_model(self) -> None:
+        self._check_observation_space(self.observation_space)
         saved_states = getattr(self, "_random_states", None)  # a loaded model's: SB3's _setup_model seeds anew
         if self.target_entropy == "auto":  # SAC's reads self.env's action space, and a loaded model may have no env
             self.target_entropy = -float(get_action_dim(self.action_space))
@@ -534,7 +543,8 @@ class OfflineSAC(SAC):
         total_timesteps = int(total_timesteps)
         check_bool("reset_num_timesteps", reset_num_timesteps)  # "False" would count as true and restart the count
         check_bool("progress_bar", progress_bar)
-        check_offline_callbacks(callback, type(self).__name__)  # before _setup_learn resets the step count
+        # before _setup_learn resets the step count, so that a refused call leaves the model as it was
+        check_offline_callbacks(callback, type(self).__name__, 0 if reset_num_timesteps else self.num_timesteps)
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )

@@ -159,15 +159,20 @@ def _nested_callbacks(callback: MaybeCallback) -> Iterator[BaseCallback]:
     yield from _nested_callbacks(getattr(callback, "callback_on_new_best", None))
 
 
-def check_offline_callbacks(callback: MaybeCallback, name: str) -> None:
+def check_offline_callbacks(callback: MaybeCallback, name: str, start: int) -> None:
     """Refuse, before the first gradient step, the SB3 callbacks that need what offline training has none of: a
-    replay buffer to save, or episodes to count.
+    replay buffer to save, or episodes to count; and have the callbacks that check their own start
+    (``NormalizedEvalCallback.check_start``) do so, before ``learn()`` resets the model's step count.
 
     :param callback: ``learn()``'s callback, as passed (None, a callback, a list of them, or a function)
     :param name: the algorithm's name, for the message
+    :param start: the model's step when the run starts
     :raises ValueError: naming the callback and the fix
     """
     for child in _nested_callbacks(callback):
+        check_start = getattr(child, "check_start", None)
+        if callable(check_start):
+            check_start(start)
         if isinstance(child, CheckpointCallback) and child.save_replay_buffer:
             raise ValueError(
                 f"CheckpointCallback(save_replay_buffer=True): {name} trains on its dataset, which the zip names "

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, ClassVar, NamedTuple
 
 import torch as th
+from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
@@ -154,6 +155,18 @@ class DASP(RORL):
         if kwargs.get("_init_setup_model", True):  # a loaded model is checked when it learns, its DASP model known
             self._check_dasp_model_trains()
 
+    def _check_observation_space(self, space: spaces.Space) -> None:
+        """Refuse observations of more than one dimension: the DASP model predicts and scores state vectors.
+
+        :param space: the model's observation space
+        """
+        if len(space.shape or ()) != 1:
+            raise ValueError(
+                f"DASP's model predicts the next state vector, and the observations have shape {space.shape}: collect "
+                "the dataset with flat observations (gymnasium's FlattenObservation), or train RORL or SACN on it"
+            )
+        super()._check_observation_space(space)
+
     def _setup_model(self) -> None:
         if self.policy_kwargs.get("dasp_model", "paper") == "paper":
             # a zip saved before the residual forward model became the default names none: its model is latent
@@ -231,8 +244,8 @@ class DASP(RORL):
         :param n_steps: gradient steps (None: :attr:`pretrain_steps`); ``learn()`` runs the steps an interrupted
             pretraining has left
         :param progress_bar: display a progress bar
-        :param log_interval: steps between logger dumps of the loss terms (``dasp/...``, at the pretraining step;
-            None: no dumps)
+        :param log_interval: pretraining steps between logger dumps of the loss terms (``dasp/...``, at the model's
+            pretraining step, counted over every call; None: no dumps)
         """
         if self.replay_buffer is None:
             raise ValueError("This model has no dataset: pass dataset=... to DASP(...) or set_dataset()")
@@ -247,13 +260,15 @@ class DASP(RORL):
         model.requires_grad_(True)
         model.train()
         check_interval = log_interval or FINITE_CHECK_INTERVAL
+        first = int(model.n_updates.item())  # the model's own count: a resumed pretraining logs at its steps
         for step in tqdm(range(n_steps), desc="DASP pretraining", disable=not progress_bar):
             terms = self._dasp_update(self.replay_buffer.sample(self.batch_size))
-            if (step + 1) % check_interval != 0 and step + 1 != n_steps:
+            done = first + step + 1
+            if done % check_interval != 0 and step + 1 != n_steps:
                 continue
             if not bool(th.isfinite(terms.total).all()):
                 raise NonFiniteTrainingError(
-                    f"DASP pretraining step {int(model.n_updates.item())}: the DASP model's loss is not finite. "
+                    f"DASP pretraining step {done}: the DASP model's loss is not finite. "
                     f"Likely causes: the state scale, or its learning rate (dasp_learning_rate="
                     f"{self.policy.dasp_learning_rate:g} in policy_kwargs) too large for it"
                 )
@@ -261,8 +276,8 @@ class DASP(RORL):
                 for name in model.term_names:
                     self.logger.record(f"dasp/{name}", getattr(terms, name).mean().item())
                 self.logger.record("dasp/loss", terms.total.mean().item())
-                self.logger.record("dasp/pretrain_steps", int(model.n_updates.item()))
-                self.logger.dump(step=step + 1)
+                self.logger.record("dasp/pretrain_steps", done)
+                self.logger.dump(step=done)
         if model.clipped:
             self._set_dasp_tau()
         model.finish_pretraining()

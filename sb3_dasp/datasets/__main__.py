@@ -106,7 +106,8 @@ def make_parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=[default(collect, "policy")],
-        help="'random', a shipped level ('medium') or SB3 SAC / actor zips (several: equal shares, in order)",
+        help="'random', a shipped level ('medium'), SB3 SAC zips, this package's model zips or export-policy "
+        "files (several: equal shares, in order)",
     )
     cmd.add_argument("--size", type=int, default=default(collect, "size"), help="number of transitions")
     cmd.add_argument("--n-envs", type=int, default=default(collect, "n_envs"), help="environments stepped together")
@@ -114,8 +115,8 @@ def make_parser() -> argparse.ArgumentParser:
         "--seed",
         type=int,
         default=default(collect, "seed"),
-        help="seed of the environments (sub-environment i: seed + i) and the sampled actions; independent "
-        "collections need seeds --n-envs apart",
+        help="seed of the environments (sub-environment i of the k-th policy: seed + k * n_envs + i) and the "
+        "sampled actions; independent collections need seeds at least --n-envs times their number of policies apart",
     )
     cmd.add_argument("--deterministic", action="store_true", help="deterministic actions instead of sampled ones")
     cmd.add_argument(

@@ -18,6 +18,7 @@ from minari import MinariDataset
 from minari.dataset.minari_dataset import parse_dataset_id
 from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage
 from minari.storage import get_dataset_path
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
 
 from sb3_dasp.common.validation import check_bool
 
@@ -265,13 +266,13 @@ def check_spaces(dataset: MinariDataset) -> None:
     """Check that a dataset has spaces an MLP policy with continuous actions can learn from.
 
     :param dataset: the dataset
-    :raises ValueError: for non-Box, not one-dimensional, unbounded or empty-range action spaces, or Dict/Tuple
-        observation spaces
+    :raises ValueError: for non-Box, not one-dimensional, unbounded or empty-range action spaces, Dict/Tuple
+        observation spaces, or channel-last images
     """
     if not isinstance(dataset.action_space, spaces.Box):
         raise ValueError(
-            f"Dataset {dataset.id!r} has action space {dataset.action_space}; DASP needs a continuous Box action "
-            "space (for discrete actions use an offline method for discrete control)."
+            f"Dataset {dataset.id!r} has action space {dataset.action_space}; the package's algorithms need a "
+            "continuous Box action space (for discrete actions use an offline method for discrete control)."
         )
     if len(dataset.action_space.shape) != 1:  # the actor, the buffer's scaling and the exports act on flat vectors
         raise ValueError(
@@ -291,8 +292,14 @@ def check_spaces(dataset: MinariDataset) -> None:
         )
     if not isinstance(dataset.observation_space, spaces.Box):
         raise ValueError(
-            f"Dataset {dataset.id!r} has observation space {dataset.observation_space}; DASP's MlpPolicy needs a Box "
+            f"Dataset {dataset.id!r} has observation space {dataset.observation_space}; the MlpPolicy needs a Box "
             "observation space (flatten Dict observations, e.g. with FlattenObservation, before collecting)."
+        )
+    if is_image_space(dataset.observation_space) and not is_image_space_channels_first(dataset.observation_space):
+        raise ValueError(
+            f"Dataset {dataset.id!r} has channel-last images ({dataset.observation_space}); SB3 gives the networks "
+            "an env's images channel-first (VecTransposeImage), which the dataset's would not match: collect the "
+            "images channel-first (transpose them to (channels, height, width) in a wrapper before collecting)."
         )
 
 

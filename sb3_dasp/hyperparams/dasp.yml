@@ -1,6 +1,7 @@
 # DASP on the D4RL-style MuJoCo benchmarks (medium datasets).
 # The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
-# settings, every constructor argument explicit but the DASP actor term's weight, the DASP model's own); the other
+# settings explicit: K, radii, weights, uncertainty schedule, critics, input normalisation; the actor term's weight
+# is the DASP model's own); the other
 # constructor arguments take their defaults: the DASP model is the paper's with the residual forward model, at
 # dasp_alpha 1 (0 on Walker2d-v5, whose preset turns the actor term off). The authors' model at their lambda of 10, on
 # raw states and trained jointly from the first step, as their code trains it:

@@ -1,6 +1,7 @@
 # DASP for the perturbed (OOS / attack) MuJoCo benchmarks: the authors' perturbed settings.
 # The algorithm's settings come from sb3_dasp/presets.py by name (the `preset` key: the authors' per-dataset
-# settings, every constructor argument explicit but the DASP actor term's weight, the DASP model's own); the other
+# settings explicit: K, radii, weights, uncertainty schedule, critics, input normalisation; the actor term's weight
+# is the DASP model's own); the other
 # constructor arguments take their defaults: the DASP model is the paper's with the residual forward model, at
 # dasp_alpha 1 (0 on Walker2d-v5, whose preset turns the actor term off). The authors' model at their lambda of 10, on
 # raw states and trained jointly from the first step, as their code trains it:
@@ -8,8 +9,8 @@
 # Two differences from their code remain (benchmarks/RESULTS.md, Fidelity): the initialisation is PyTorch's unless
 # policy_kwargs also has weight_init='authors', and precision 'auto' trains in bf16 on AMX CPUs and GPUs with bf16,
 # where they train in fp32 (-params precision:"'fp32'").
-# Pick another dataset's settings with:
-#   -params preset:"'walker2d-medium-oos'"
+# Each entry names its environment's preset (--env Walker2d-v5 trains with walker2d-medium-oos); a preset of another
+# environment or level needs its dataset too: -params preset:"'...'" dataset:"'...'".
 # Offline: n_timesteps counts gradient steps (3000 epochs x 1000 in the authors' runs).
 # Training is on the medium datasets; the perturbation only enters at evaluation (sb3_dasp.oos).
 Hopper-v5:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
+from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3.common.type_aliases import GymEnv
 
@@ -125,6 +126,20 @@ class RORL(SACN):
         self.q_ood_uncertainty_reg_min = q_ood_uncertainty_reg_min
         self.q_ood_uncertainty_decay = q_ood_uncertainty_decay
         super().__init__(policy, env, dataset, **kwargs)
+
+    def _check_observation_space(self, space: spaces.Space) -> None:
+        """Refuse observations of more than one dimension when a term perturbs states: its L-infinity ball is over
+        a state vector.
+
+        :param space: the model's observation space
+        """
+        terms = [name for name in ("policy_smooth_reg", "q_smooth_reg", "q_ood_reg") if getattr(self, name) > 0]
+        if terms and len(space.shape or ()) != 1:
+            raise ValueError(
+                f"{type(self).__name__}'s terms {', '.join(terms)} perturb state vectors, and the observations have "
+                f"shape {space.shape}: collect the dataset with flat observations (gymnasium's FlattenObservation), "
+                "or set those weights to 0 (then the algorithm is SACN)"
+            )
 
     def uncertainty_weight(self) -> float:
         """The OOD term's beta at the current gradient step: linear decay from its start value to its minimum."""
