@@ -4,8 +4,8 @@ the command with every option spelled out) and a Hopper-sized random dataset wri
 
 A configuration name (``benchmarks/run.py``'s ``--configs``, whose docstring says what each part means) is ``sacn``,
 ``edac``, ``rorl`` or ``dasp`` with the optional suffixes ``-oos``, ``-a<alpha>``, ``-k<K>``, ``-res``,
-``-authors``, ``-norm`` and ``-ainit`` in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished cell of a
-grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`. A name fixes what the
+``-authors``, ``-norm``, ``-raw`` and ``-ainit`` in this order (:data:`CONFIG_PATTERN`), or ``td3bc``; a finished
+cell of a grid is a folder ``<out>/cells/<dataset>/<config>/seed<k>`` holding :data:`RESULT_FILE`. A name fixes what the
 package's defaults may change: ``dasp`` is the paper's DASP model with its latent forward model (``-res``: the
 residual one) at the authors' lambda (``-a<alpha>``: another weight), so the package's default DASP is
 ``dasp-a1-res``.
@@ -41,7 +41,7 @@ OBS_DIM, ACT_DIM = 11, 3
 #: A configuration name of an SB3 algorithm (see the module docstring).
 CONFIG_PATTERN = re.compile(
     rf"(?P<algo>{'|'.join(ALGORITHMS)})(?P<oos>-oos)?(?:-a(?P<alpha>\d+(?:\.\d*)?(?:e-?\d+)?))?(?:-k(?P<k>\d+))?(?P<res>-res)?"
-    r"(?P<authors>-authors)?(?P<norm>-norm)?(?P<init>-ainit)?"
+    r"(?P<authors>-authors)?(?P<norm>-norm)?(?P<raw>-raw)?(?P<init>-ainit)?"
 )
 
 #: Name of the file that marks a finished cell.
@@ -85,12 +85,13 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
     if match is None:
         raise ValueError(
             f"Unknown configuration {config!r}: sacn, edac, rorl[-oos] or dasp[-oos] with optional -a<alpha> "
-            "(dasp), -k<K> (rorl, dasp), -res or -authors (dasp), -norm (sacn, edac) and -ainit suffixes, or td3bc"
+            "(dasp), -k<K> (rorl, dasp), -res or -authors (dasp), -norm (sacn, edac), -raw (rorl, dasp) and -ainit "
+            "suffixes, or td3bc"
         )
     algo = match["algo"]
     uses_preset = algo in PRESET_ALGOS
-    if not uses_preset and (match["oos"] or match["k"]):
-        raise ValueError(f"Configuration {config!r}: -oos and -k<K> need rorl or dasp")
+    if not uses_preset and (match["oos"] or match["k"] or match["raw"]):
+        raise ValueError(f"Configuration {config!r}: -oos, -k<K> and -raw need rorl or dasp")
     if algo != "dasp" and (match["alpha"] or match["res"] or match["authors"]):
         raise ValueError(f"Configuration {config!r}: -a<alpha>, -res and -authors need dasp")
     if match["res"] and match["authors"]:
@@ -106,8 +107,8 @@ def config_algorithm(config: str, dataset_id: str) -> tuple[type[OfflineSAC], di
         kwargs["dasp_alpha"] = AUTHORS_DASP_LAMBDA
     if match["k"]:
         kwargs["num_samples"] = int(match["k"])
-    if match["norm"]:
-        kwargs["normalize_observations"] = True
+    if match["norm"] or match["raw"]:  # -raw: raw states, radii in raw units, as the authors' DASP command line
+        kwargs["normalize_observations"] = bool(match["norm"])
     policy_kwargs: dict[str, Any] = {}
     if algo == "dasp" and not match["authors"]:  # the paper's model, latent unless -res whatever the default
         policy_kwargs["dasp_forward_model"] = "residual" if match["res"] else "latent"

@@ -11,7 +11,9 @@ the authors' lambda of 10, whatever the package's defaults), then optional suffi
 model's residual forward model; the package's default DASP is ``dasp-a1-res``), ``-authors`` (the DASP model of the
 authors' code as they train it, ``dasp_model="authors"`` on raw states, jointly from the first step:
 ``--pretrain-steps`` is the paper's model's), ``-norm`` (SAC-N and EDAC on normalised states, as RORL's presets and
-its SAC-10 and EDAC commands), ``-ainit`` (the authors' initialisation, ``weight_init="authors"``):
+its SAC-10 and EDAC commands), ``-raw`` (RORL and DASP with the preset's ``normalize_observations`` off: raw
+states, radii in raw units, as the authors' DASP command passes no ``--norm_input``), ``-ainit`` (the authors'
+initialisation, ``weight_init="authors"``):
 ``dasp-a10-k4-res-ainit``; and ``td3bc`` (d3rlpy's TD3+BC, the ``anchors`` extra). A dataset whose level has no
 preset (the expert/random mixes, the medium subsets) takes its environment's medium preset. Every model is scored
 the same way: SB3's ``evaluate_policy`` on the dataset's environment, normalised with the dataset's reference

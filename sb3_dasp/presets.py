@@ -204,7 +204,8 @@ def preset(name: str, algo: str = "dasp", *, alpha: float | None = None, sigma: 
         values.update(_RORL_VALUES.get(name, {}))
     kwargs = {key: values[key] for key in _RORL_KEYS}
     # RORL's published commands train every MuJoCo dataset with --norm_input: actor and critics see states
-    # normalised by the dataset's mean and std, and the radii above are in units of that std
+    # normalised by the dataset's mean and std, and the radii above are in units of that std (the DASP README's
+    # command passes no --norm_input: benchmarks/RESULTS.md, Fidelity, stop 32)
     kwargs["normalize_observations"] = True
     if algo == "dasp":
         kwargs["dasp_alpha"] = 0.0 if name in _DASP_ACTOR_OFF else None  # None: the DASP model's weight

@@ -372,13 +372,20 @@ def test_config_algorithm():
         SACN,
         {"normalize_observations": True, "policy_kwargs": {"weight_init": "authors"}},
     )
+    raw = common.config_algorithm("dasp-k2-authors-raw", medium)[1]  # the authors' DASP command: no --norm_input
+    assert raw["normalize_observations"] is False and raw["policy_kwargs"] == authors
+    assert common.config_algorithm("rorl-raw", medium)[1] == {
+        **preset("walker2d-medium", "rorl"),
+        "normalize_observations": False,
+    }
     assert common.config_algorithm("sacn", medium) == (SACN, {})
     assert common.config_algorithm("edac", medium) == (EDAC, {})
     assert common.config_algorithm("td3bc", medium) is None
     for config, match in (("cql", "Unknown"), ("dasp-res-a10", "Unknown"), ("sacn-k4", "need rorl"),
                           ("rorl-a3", "need dasp"), ("edac-res", "need dasp"), ("rorl-norm", "already"),
                           ("sacn-ainit-norm", "Unknown"), ("rorl-authors", "need dasp"),
-                          ("dasp-res-authors", "not the authors'")):  # fmt: skip
+                          ("dasp-res-authors", "not the authors'"), ("sacn-raw", "need rorl or dasp"),
+                          ("dasp-raw-norm", "Unknown")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             common.config_algorithm(config, medium)
     with pytest.raises(ValueError, match="No preset for dataset 'local/ant/medium-v0'"):
