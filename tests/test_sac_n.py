@@ -245,6 +245,14 @@ def test_the_env_must_be_the_datasets_by_id(hopper_dataset, tmp_path):
     with pytest.raises(ValueError, match="The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5'"):
         on_cheetah.set_env(gym.make("Walker2d-v5"))
     on_cheetah.set_env(gym.make("HalfCheetah-v5"))
+    on_cheetah.save(tmp_path / "cheetah")  # a loaded model without its dataset checks the env by the saved ids
+    with pytest.raises(ValueError, match="'Walker2d-v5' is not the environment 'HalfCheetah-v5' dataset 'test/"):
+        SACN.load(tmp_path / "cheetah", env=gym.make("Walker2d-v5"))
+    loaded = SACN.load(tmp_path / "cheetah")
+    assert loaded.dataset_env_id == "HalfCheetah-v5"
+    with pytest.raises(ValueError, match="The env 'Walker2d-v5' is not the environment 'HalfCheetah-v5'"):
+        loaded.set_env(gym.make("Walker2d-v5"))
+    SACN.load(tmp_path / "cheetah", env=gym.make("HalfCheetah-v5")).set_dataset(cheetah)
 
 
 @pytest.mark.parametrize("out_features", [1, 4])  # the broadcast product and the matmul input gradient

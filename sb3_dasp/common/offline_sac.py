@@ -47,8 +47,10 @@ from sb3_dasp.common.validation import (
 )
 from sb3_dasp.datasets.loading import (
     check_env_id_matches,
+    check_env_ids,
     check_env_matches,
     check_spaces,
+    dataset_env_id,
     recover_env,
     resolve_dataset,
 )
@@ -206,6 +208,8 @@ class OfflineSAC(SAC):
         self.algorithm = type(self).__name__  # saved, so that load() can tell the algorithms' zips apart
         #: Id of the dataset the model was last trained on (saved; the data itself is not)
         self.dataset_id = None if self._dataset is None else self._dataset.id
+        #: Id of the environment that dataset was collected in (saved: a loaded model's env is checked against it)
+        self.dataset_env_id = None if self._dataset is None else dataset_env_id(self._dataset)
         self.n_critics = n_critics
         self.normalize_observations = normalize_observations
         self.precision = precision
@@ -278,8 +282,7 @@ class OfflineSAC(SAC):
         :param force_reset: reset the env before training
         """
         self._check_env(env)
-        if self._dataset is not None:
-            check_env_id_matches(self._dataset, self._env_id(env))
+        check_env_ids(self._env_id(env), self.dataset_env_id, self.dataset_id)
         super().set_env(env, force_reset)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
@@ -384,10 +387,10 @@ class OfflineSAC(SAC):
             if env is not None:
                 env.close()
             raise
-        if env is not None:
-            self.set_env(env)
         self._dataset = resolved
-        self.dataset_id = resolved.id
+        self.dataset_id, self.dataset_env_id = resolved.id, dataset_env_id(resolved)
+        if env is not None:  # the dataset's own environment
+            self.set_env(env)
 
     @classmethod
     def load(
@@ -448,6 +451,8 @@ class OfflineSAC(SAC):
             model.set_random_seed(kwargs["seed"])
         if dataset is not None:
             model.set_dataset(dataset, download=download)
+        else:  # the env against the saved dataset's environment (a zip older than dataset_env_id has none)
+            check_env_ids(model._env_id(), model.dataset_env_id, model.dataset_id)
         return model
 
     @classmethod

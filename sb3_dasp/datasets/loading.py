@@ -334,19 +334,37 @@ def check_env_id_matches(dataset: MinariDataset, env_id: str | None) -> None:
     :param env_id: the environment's id (None, or a dataset without an environment spec: nothing to compare)
     :raises ValueError: naming both ids when the environments differ
     """
-    spec = dataset.env_spec
-    if env_id is None or spec is None or spec.id == env_id:
+    check_env_ids(env_id, dataset_env_id(dataset), dataset.id)
+
+
+def dataset_env_id(dataset: MinariDataset) -> str | None:
+    """The id of the environment a dataset was collected in (None when it stores no environment spec).
+
+    :param dataset: the dataset
+    """
+    return None if dataset.env_spec is None else dataset.env_spec.id
+
+
+def check_env_ids(env_id: str | None, data_env_id: str | None, dataset_id: str | None) -> None:
+    """:func:`check_env_id_matches` by ids, for a model that has only its dataset's ids (a loaded one).
+
+    :param env_id: the environment's id (None: nothing to compare)
+    :param data_env_id: the id of the environment the dataset was collected in (None: nothing to compare)
+    :param dataset_id: the dataset's id, for the message
+    :raises ValueError: naming both ids when the environments differ
+    """
+    if env_id is None or data_env_id is None or data_env_id == env_id:
         return
-    ours, theirs = parse_env_id(env_id), parse_env_id(spec.id)
+    ours, theirs = parse_env_id(env_id), parse_env_id(data_env_id)
     if ours[:2] != theirs[:2]:
         raise ValueError(
-            f"The env {env_id!r} is not the environment {spec.id!r} dataset {dataset.id!r} was collected in: pass "
-            f"env={spec.id!r} (or env=None to recover it from the dataset), or a dataset of {env_id!r}."
+            f"The env {env_id!r} is not the environment {data_env_id!r} dataset {dataset_id!r} was collected in: "
+            f"pass env={data_env_id!r} (or env=None to recover it from the dataset), or a dataset of {env_id!r}."
         )
     warnings.warn(
-        f"The env {env_id!r} is another version of {spec.id!r}, the environment dataset {dataset.id!r} was collected "
-        "in: its dynamics or rewards may differ",
-        stacklevel=3,
+        f"The env {env_id!r} is another version of {data_env_id!r}, the environment dataset {dataset_id!r} was "
+        "collected in: its dynamics or rewards may differ",
+        stacklevel=4,
     )
 
 
