@@ -174,6 +174,14 @@ def test_discrete_actions_rejected():
         SACN("MlpPolicy", gym.make("CartPole-v1"))
 
 
+def test_dict_observation_env_rejected_with_the_fix():
+    env = gym.wrappers.TransformObservation(
+        gym.make("ToyChain-v0"), lambda obs: {"x": obs}, gym.spaces.Dict({"x": gym.spaces.Box(0, 1, (1,))})
+    )
+    with pytest.raises(ValueError, match=r"SACN's MlpPolicy needs a Box observation space, .*FlattenObservation"):
+        SACN("MlpPolicy", env)
+
+
 def test_dict_actions_rejected():
     space = gym.spaces.Dict({"a": gym.spaces.Box(-1, 1, (1,), np.float32)})
     episode = EpisodeBuffer(

@@ -236,8 +236,8 @@ class OfflineSAC(SAC):
             )
 
     def _check_env(self, env: GymEnv | str | None) -> None:
-        """Refuse an env that offline training cannot use as given: a non-Box action space, several envs, or
-        VecNormalize, whose statistics would never be updated since the env is never stepped.
+        """Refuse an env that offline training cannot use as given: a non-Box action or observation space, several
+        envs, or VecNormalize, whose statistics would never be updated since the env is never stepped.
 
         :param env: the env passed to the constructor, ``load`` or ``set_env``
         """
@@ -251,6 +251,11 @@ class OfflineSAC(SAC):
             return
         if not isinstance(env.action_space, spaces.Box):
             raise ValueError(f"{name} needs a continuous Box action space, the env has {env.action_space}")
+        if not isinstance(env.observation_space, spaces.Box):  # SB3 would point to a MultiInputPolicy it has not
+            raise ValueError(
+                f"{name}'s MlpPolicy needs a Box observation space, the env has {env.observation_space}: flatten it "
+                "(gymnasium's FlattenObservation), and collect its dataset so"
+            )
         if isinstance(env, VecEnv) and env.num_envs != 1:
             raise ValueError(
                 f"{name} trains offline and never steps its env, which serves for the spaces and callbacks: pass one "
