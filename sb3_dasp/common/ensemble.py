@@ -60,11 +60,14 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
 
+    def _per_member(self, x: th.Tensor) -> th.Tensor:
+        """:param x: (n_members, batch, in_features), or (batch, in_features) shared by every member
+        :return: (n_members, batch, in_features) (a 2-D input expanded, not copied)"""
+        return x.expand(self.weight.shape[0], -1, -1) if x.dim() == 2 else x
+
     def forward(self, x: th.Tensor) -> th.Tensor:
         """:param x: (n_members, batch, in_features), or (batch, in_features) shared by every member"""
-        if x.dim() == 2:
-            x = x.expand(self.weight.shape[0], -1, -1)
-        return th.baddbmm(self.bias, x, self.weight)
+        return th.baddbmm(self.bias, self._per_member(x), self.weight)
 
     def forward_fp32(self, x: th.Tensor) -> th.Tensor:
         """The layer in float32, outside any autocast region, whatever the dtype of ``x`` (for output layers).
@@ -73,8 +76,7 @@ class EnsembleLinear(nn.Module):
             with no hidden layer)
         :return: (n_members, batch, out_features), float32
         """
-        if x.dim() == 2:
-            x = x.expand(self.weight.shape[0], -1, -1)
+        x = self._per_member(x)
         with th.autocast(device_type=x.device.type, enabled=False):
             if x.dtype == th.float32:
                 return th.baddbmm(self.bias, x, self.weight)
